@@ -1,0 +1,1 @@
+//! lodac-envs
