@@ -1,1 +1,3 @@
-//! lodac-log
+//! Metrics and run bookkeeping for lodac.
+
+pub mod run_dir;

@@ -1,0 +1,82 @@
+//! Atomic file writes: a reader sees the old file or the new one, never a partial one.
+//!
+//! Every file lodac writes that another process or a later run reads (configs, manifests, checkpoints,
+//! metrics rewrites) goes through [`atomic_write`]: the bytes go to a temporary file in the same folder,
+//! are flushed and synced, and the temporary file is renamed over the destination (rename is atomic on
+//! POSIX file systems within one folder). A failure at any point leaves the destination untouched and
+//! removes the temporary file.
+
+use std::fs::{self, File};
+use std::io::{self, Write};
+use std::path::{Path, PathBuf};
+
+/// Write `bytes` to `path` atomically (temp file in the same folder, fsync, rename).
+pub fn atomic_write(path: impl AsRef<Path>, bytes: impl AsRef<[u8]>) -> io::Result<()> {
+    atomic_write_with(path, |file| file.write_all(bytes.as_ref()))
+}
+
+/// Write `path` atomically with a closure that fills the temporary file. If the closure fails, the
+/// destination is left as it was and the temporary file is removed.
+pub fn atomic_write_with(
+    path: impl AsRef<Path>,
+    fill: impl FnOnce(&mut File) -> io::Result<()>,
+) -> io::Result<()> {
+    let path = path.as_ref();
+    let tmp = temp_path(path);
+    let result = (|| {
+        let mut file = File::create(&tmp)?;
+        fill(&mut file)?;
+        file.flush()?;
+        file.sync_all()?;
+        drop(file);
+        fs::rename(&tmp, path)
+    })();
+    if result.is_err() {
+        let _ = fs::remove_file(&tmp);
+    }
+    result.map_err(|e| io::Error::new(e.kind(), format!("writing {}: {e}", path.display())))
+}
+
+/// The temporary sibling used while `path` is written: `.{name}.{pid}.tmp` in the same folder.
+fn temp_path(path: &Path) -> PathBuf {
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    path.with_file_name(format!(".{name}.{}.tmp", std::process::id()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn writes_and_replaces() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("a.txt");
+        atomic_write(&path, "one").expect("write");
+        atomic_write(&path, "two").expect("rewrite");
+        assert_eq!(fs::read_to_string(&path).expect("read"), "two");
+        assert_eq!(fs::read_dir(dir.path()).expect("ls").count(), 1, "no temp file left");
+    }
+
+    #[test]
+    fn failure_leaves_old_file_and_no_temp() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("a.txt");
+        atomic_write(&path, "old").expect("write");
+        let err = atomic_write_with(&path, |f| {
+            f.write_all(b"partial new content")?;
+            Err(io::Error::other("simulated crash mid-write"))
+        })
+        .expect_err("must fail");
+        assert!(err.to_string().contains("a.txt"), "{err}");
+        assert_eq!(fs::read_to_string(&path).expect("read"), "old");
+        assert_eq!(fs::read_dir(dir.path()).expect("ls").count(), 1, "temp file removed");
+    }
+
+    #[test]
+    fn missing_folder_is_an_error_naming_the_path() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("nope").join("a.txt");
+        let err = atomic_write(&path, "x").expect_err("must fail");
+        assert!(err.to_string().contains("nope"), "{err}");
+    }
+}

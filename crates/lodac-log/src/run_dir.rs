@@ -1,0 +1,1 @@
+//! Run directories (owned by the lead; see lib.rs).
