@@ -1,1 +1,353 @@
-//! Run directories (owned by the lead; see lib.rs).
+//! Run directories: one folder per run holding everything needed to understand and redo it.
+//!
+//! Layout of `runs/<name>/`:
+//! - `config.toml`: the fully resolved configuration (every key, not just the overrides);
+//! - `command.txt`: the command line that started the run (one line per start; resumes append);
+//! - `run.json`: lodac version, git commit and dirty flag of the binary's build, host, start time;
+//! - `seeds.json`: the master seed and every seed-tree stream the run used;
+//! - `metrics.csv`, `metrics.jsonl`, `events.out.tfevents.*`: metrics (see [`crate::Metrics`]);
+//! - `checkpoints/`: checkpoints written atomically by the stages.
+//!
+//! A non-empty run directory is never reused silently: [`Reuse::Resume`] continues it (its stored
+//! `config.toml` must match the new one), [`Reuse::Force`] wipes it (only if it is a lodac run directory),
+//! otherwise opening it is an error. A lock file (`.lock`, an OS advisory lock held for the life of the
+//! [`RunDir`]) stops two processes from writing one run.
+
+use std::fs::{self, File, OpenOptions};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use lodac_core::SeedTree;
+use lodac_core::fs::atomic_write;
+
+/// What to do when the run directory already holds files.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Reuse {
+    /// Refuse (the default): the user must pick `--resume` or `--force`.
+    Refuse,
+    /// Continue the run in place.
+    Resume,
+    /// Delete the old run and start again.
+    Force,
+}
+
+/// Facts about the binary recorded in `run.json`.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct BuildInfo {
+    /// The lodac version.
+    pub version: String,
+    /// Git commit the binary was built from, if known.
+    pub git_commit: Option<String>,
+    /// Whether the working tree had uncommitted changes at build time, if known.
+    pub git_dirty: Option<bool>,
+}
+
+/// Errors of run-directory handling; each names the folder.
+#[derive(Debug, thiserror::Error)]
+pub enum RunDirError {
+    /// The folder holds files and neither resume nor force was asked for.
+    #[error(
+        "run directory {0} already holds a run: pass --resume to continue it or --force to replace it"
+    )]
+    NotEmpty(PathBuf),
+    /// `--force` on a folder that is not a lodac run directory.
+    #[error(
+        "refusing to --force {0}: it is not empty and has no config.toml, so it is not a lodac run directory"
+    )]
+    NotARun(PathBuf),
+    /// `--resume` of a folder with no run in it.
+    #[error("cannot --resume {0}: it has no config.toml (start the run without --resume)")]
+    NothingToResume(PathBuf),
+    /// `--resume` with a configuration that differs from the stored one.
+    #[error(
+        "cannot --resume {path}: the configuration differs from its config.toml at {keys}; resume with the same configuration, or use --force to start over"
+    )]
+    ConfigChanged {
+        /// The run directory.
+        path: PathBuf,
+        /// The differing keys.
+        keys: String,
+    },
+    /// Another process holds the lock.
+    #[error("run directory {0} is in use by another lodac process (lock file {0}/.lock)")]
+    Locked(PathBuf),
+    /// A file operation failed.
+    #[error("run directory {path}: {error}")]
+    Io {
+        /// The file or folder.
+        path: PathBuf,
+        /// The error.
+        error: std::io::Error,
+    },
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> RunDirError + '_ {
+    move |error| RunDirError::Io {
+        path: path.to_path_buf(),
+        error,
+    }
+}
+
+/// An open, locked run directory.
+#[derive(Debug)]
+pub struct RunDir {
+    root: PathBuf,
+    resumed: bool,
+    _lock: File,
+}
+
+impl RunDir {
+    /// Open `root` for a run with the resolved configuration `config_toml`, creating it if needed.
+    ///
+    /// Writes `config.toml`, `run.json` and appends the command line to `command.txt`.
+    pub fn open(
+        root: &Path,
+        reuse: Reuse,
+        config_toml: &str,
+        command: &str,
+        build: &BuildInfo,
+    ) -> Result<Self, RunDirError> {
+        let has_files = root.is_dir()
+            && fs::read_dir(root)
+                .map_err(io(root))?
+                .any(|e| e.is_ok_and(|e| e.file_name() != ".lock"));
+        let is_run = root.join("config.toml").is_file();
+        if has_files {
+            match reuse {
+                Reuse::Refuse => return Err(RunDirError::NotEmpty(root.to_path_buf())),
+                Reuse::Force if !is_run => return Err(RunDirError::NotARun(root.to_path_buf())),
+                _ => {}
+            }
+        } else if reuse == Reuse::Resume {
+            return Err(RunDirError::NothingToResume(root.to_path_buf()));
+        }
+        fs::create_dir_all(root).map_err(io(root))?;
+        let lock = lock(root)?;
+        let resumed = has_files && reuse == Reuse::Resume;
+        if has_files && reuse == Reuse::Force {
+            clear(root)?;
+        }
+        if resumed {
+            let stored_path = root.join("config.toml");
+            let stored = fs::read_to_string(&stored_path).map_err(io(&stored_path))?;
+            let keys = differing_keys(&stored, config_toml);
+            if !keys.is_empty() {
+                return Err(RunDirError::ConfigChanged {
+                    path: root.to_path_buf(),
+                    keys: keys.join(", "),
+                });
+            }
+        }
+        let dir = Self {
+            root: root.to_path_buf(),
+            resumed,
+            _lock: lock,
+        };
+        dir.write("config.toml", config_toml)?;
+        let run = serde_json::json!({
+            "version": build.version,
+            "git_commit": build.git_commit,
+            "git_dirty": build.git_dirty,
+            "host": hostname(),
+            "started_at_unix": SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0),
+            "resumed": resumed,
+        });
+        dir.write("run.json", format!("{run:#}\n"))?;
+        let command_path = dir.root.join("command.txt");
+        let mut commands = fs::read_to_string(&command_path).unwrap_or_default();
+        commands.push_str(command);
+        commands.push('\n');
+        dir.write("command.txt", commands)?;
+        fs::create_dir_all(dir.checkpoints()).map_err(io(root))?;
+        Ok(dir)
+    }
+
+    /// The folder.
+    pub fn path(&self) -> &Path {
+        &self.root
+    }
+
+    /// Whether this open continues an earlier run.
+    pub fn resumed(&self) -> bool {
+        self.resumed
+    }
+
+    /// The checkpoints folder.
+    pub fn checkpoints(&self) -> PathBuf {
+        self.root.join("checkpoints")
+    }
+
+    /// Write a file of the run atomically.
+    pub fn write(&self, name: &str, bytes: impl AsRef<[u8]>) -> Result<(), RunDirError> {
+        let path = self.root.join(name);
+        atomic_write(&path, bytes).map_err(io(&path))
+    }
+
+    /// Write `seeds.json`: the master seed and every stream of the tree used so far.
+    pub fn write_seeds(&self, seeds: &SeedTree) -> Result<(), RunDirError> {
+        let json = serde_json::json!({
+            "master": seeds.master(),
+            "derivation": "key(child) = SHA-256(key(parent) || len(name) u64 LE || name); rng = ChaCha8Rng::from_seed(key)",
+            "streams": seeds.used_streams(),
+        });
+        self.write("seeds.json", format!("{json:#}\n"))
+    }
+}
+
+fn lock(root: &Path) -> Result<File, RunDirError> {
+    let path = root.join(".lock");
+    let mut file = OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&path)
+        .map_err(io(&path))?;
+    match file.try_lock() {
+        Ok(()) => {}
+        Err(fs::TryLockError::WouldBlock) => return Err(RunDirError::Locked(root.to_path_buf())),
+        Err(fs::TryLockError::Error(error)) => return Err(RunDirError::Io { path, error }),
+    }
+    file.set_len(0).map_err(io(&path))?;
+    writeln!(file, "{}", std::process::id()).map_err(io(&path))?;
+    Ok(file)
+}
+
+/// Remove everything in `root` except the lock file we hold.
+fn clear(root: &Path) -> Result<(), RunDirError> {
+    for entry in fs::read_dir(root).map_err(io(root))? {
+        let entry = entry.map_err(io(root))?;
+        if entry.file_name() == ".lock" {
+            continue;
+        }
+        let path = entry.path();
+        let result = if entry.file_type().map_err(io(&path))?.is_dir() {
+            fs::remove_dir_all(&path)
+        } else {
+            fs::remove_file(&path)
+        };
+        result.map_err(io(&path))?;
+    }
+    Ok(())
+}
+
+/// Dotted keys whose values differ between two TOML documents (a parse failure counts as "everything").
+fn differing_keys(a: &str, b: &str) -> Vec<String> {
+    fn flatten(prefix: &str, table: &toml::Table, out: &mut Vec<(String, String)>) {
+        for (k, v) in table {
+            let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+            match v {
+                toml::Value::Table(t) => flatten(&key, t, out),
+                other => out.push((key, other.to_string())),
+            }
+        }
+    }
+    let (Ok(a), Ok(b)) = (a.parse::<toml::Table>(), b.parse::<toml::Table>()) else {
+        return vec!["(unreadable config.toml)".into()];
+    };
+    let (mut fa, mut fb) = (Vec::new(), Vec::new());
+    flatten("", &a, &mut fa);
+    flatten("", &b, &mut fb);
+    let fa: std::collections::BTreeMap<_, _> = fa.into_iter().collect();
+    let fb: std::collections::BTreeMap<_, _> = fb.into_iter().collect();
+    let mut keys: Vec<String> = fa
+        .keys()
+        .chain(fb.keys())
+        .filter(|k| fa.get(*k) != fb.get(*k))
+        .cloned()
+        .collect();
+    keys.sort();
+    keys.dedup();
+    keys
+}
+
+fn hostname() -> String {
+    fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|s| s.trim().to_string())
+        .or_else(|_| std::env::var("HOSTNAME"))
+        .unwrap_or_else(|_| "unknown".into())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn build() -> BuildInfo {
+        BuildInfo {
+            version: "0.0.0".into(),
+            git_commit: Some("abc".into()),
+            git_dirty: Some(false),
+        }
+    }
+
+    const CONFIG: &str = "[run]\nseed = 1\n";
+
+    #[test]
+    fn creates_layout_and_refuses_reuse() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let root = tmp.path().join("r");
+        let dir = RunDir::open(&root, Reuse::Refuse, CONFIG, "lodac x", &build()).expect("open");
+        dir.write_seeds(&SeedTree::new(5)).expect("seeds");
+        for name in ["config.toml", "command.txt", "run.json", "seeds.json", "checkpoints"] {
+            assert!(root.join(name).exists(), "{name} missing");
+        }
+        let run: serde_json::Value =
+            serde_json::from_str(&fs::read_to_string(root.join("run.json")).expect("read"))
+                .expect("json");
+        assert_eq!(run["git_commit"], "abc");
+        drop(dir);
+        let err = RunDir::open(&root, Reuse::Refuse, CONFIG, "lodac x", &build()).expect_err("no");
+        assert!(matches!(err, RunDirError::NotEmpty(_)), "{err}");
+        assert!(err.to_string().contains("--resume") && err.to_string().contains("--force"));
+    }
+
+    #[test]
+    fn resume_keeps_files_and_checks_config() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let root = tmp.path().join("r");
+        let dir = RunDir::open(&root, Reuse::Refuse, CONFIG, "first", &build()).expect("open");
+        dir.write("checkpoints/step-1", "ckpt").expect("write");
+        drop(dir);
+        let dir = RunDir::open(&root, Reuse::Resume, CONFIG, "second", &build()).expect("resume");
+        assert!(dir.resumed());
+        assert!(root.join("checkpoints/step-1").exists());
+        let commands = fs::read_to_string(root.join("command.txt")).expect("read");
+        assert_eq!(commands, "first\nsecond\n");
+        drop(dir);
+        let err = RunDir::open(&root, Reuse::Resume, "[run]\nseed = 2\n", "third", &build())
+            .expect_err("changed");
+        assert!(err.to_string().contains("run.seed"), "{err}");
+        let empty = tmp.path().join("empty");
+        let err = RunDir::open(&empty, Reuse::Resume, CONFIG, "x", &build()).expect_err("empty");
+        assert!(matches!(err, RunDirError::NothingToResume(_)), "{err}");
+    }
+
+    #[test]
+    fn force_replaces_only_run_directories() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let root = tmp.path().join("r");
+        let dir = RunDir::open(&root, Reuse::Refuse, CONFIG, "first", &build()).expect("open");
+        dir.write("checkpoints/step-1", "ckpt").expect("write");
+        drop(dir);
+        let dir = RunDir::open(&root, Reuse::Force, "[run]\nseed = 9\n", "again", &build())
+            .expect("force");
+        assert!(!dir.resumed());
+        assert!(!root.join("checkpoints/step-1").exists(), "old checkpoint removed");
+        assert_eq!(fs::read_to_string(root.join("command.txt")).expect("read"), "again\n");
+        let other = tmp.path().join("not-a-run");
+        fs::create_dir_all(&other).expect("mkdir");
+        fs::write(other.join("precious.txt"), "keep").expect("write");
+        let err = RunDir::open(&other, Reuse::Force, CONFIG, "x", &build()).expect_err("refuse");
+        assert!(matches!(err, RunDirError::NotARun(_)), "{err}");
+        assert!(other.join("precious.txt").exists());
+    }
+
+    #[test]
+    fn lock_stops_a_second_writer() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let root = tmp.path().join("r");
+        let _held = RunDir::open(&root, Reuse::Refuse, CONFIG, "a", &build()).expect("open");
+        let err = RunDir::open(&root, Reuse::Resume, CONFIG, "b", &build()).expect_err("locked");
+        assert!(matches!(err, RunDirError::Locked(_)), "{err}");
+    }
+}
