@@ -591,25 +591,32 @@ impl<T: Serialize> Resolved<T> {
         toml::to_string_pretty(&self.value).unwrap_or_else(|e| format!("# cannot serialize: {e}\n"))
     }
 
-    /// Each key with its value and origin, grouped by section (what `config explain` prints).
+    /// Each key with its value and origin, grouped by section (what `config explain` prints). The output
+    /// is itself valid TOML: each key is preceded by the first paragraph of its doc comment, and followed by
+    /// the layer its value came from.
     pub fn explain(&self) -> String {
         let mut out = String::new();
-        let mut section = None;
+        let mut section: Option<&str> = None;
         for (key, info) in &self.schema.keys {
-            let this_section = key.rsplit_once('.').map(|(s, _)| s.to_string());
-            if this_section != section {
-                if let Some(s) = &this_section {
-                    out.push_str(&format!("\n[{s}]\n"));
+            let (this_section, name) = key.rsplit_once('.').unwrap_or(("", key.as_str()));
+            if section != Some(this_section) {
+                if !this_section.is_empty() {
+                    out.push_str(&format!("\n[{this_section}]\n"));
                 }
-                section = this_section;
+                section = Some(this_section);
             }
-            let value = lookup(&self.table, key).map_or("(unset)".to_string(), Value::to_string);
+            let value = lookup(&self.table, key).map(Value::to_string);
             let origin = self
                 .origins
                 .get(key)
                 .map_or("default".to_string(), Source::to_string);
-            let summary = info.description.lines().next().unwrap_or("");
-            out.push_str(&format!("{key} = {value}    # {origin}: {summary}\n"));
+            let paragraph = info.description.split("\n\n").next().unwrap_or("");
+            let summary = paragraph.split_whitespace().collect::<Vec<_>>().join(" ");
+            let line = match value {
+                Some(value) => format!("{name} = {value}"),
+                None => format!("# {name} is unset"),
+            };
+            out.push_str(&format!("# {summary}\n{line:<40} # from {origin}\n"));
         }
         out.trim_start().to_string()
     }
@@ -731,11 +738,13 @@ mod tests {
         assert_eq!(r.origins["run.kind"], Source::Default);
         let r = resolve::<Demo>(&[preset, file]).expect("resolves");
         assert_eq!(r.value.run.seed, 3);
+        let explained = r.explain();
+        let line = format!("{:<40} # from file a.toml\n", "seed = 3");
         assert!(
-            r.explain().contains("run.seed = 3    # file a.toml"),
-            "{}",
-            r.explain()
+            explained.contains("[run]\n") && explained.contains(&line),
+            "{explained}"
         );
+        assert!(explained.parse::<Table>().is_ok(), "explain output is TOML");
     }
 
     #[test]
