@@ -39,7 +39,10 @@ pub fn atomic_write_with(
 
 /// The temporary sibling used while `path` is written: `.{name}.{pid}.tmp` in the same folder.
 fn temp_path(path: &Path) -> PathBuf {
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     path.with_file_name(format!(".{name}.{}.tmp", std::process::id()))
 }
 
@@ -54,7 +57,11 @@ mod tests {
         atomic_write(&path, "one").expect("write");
         atomic_write(&path, "two").expect("rewrite");
         assert_eq!(fs::read_to_string(&path).expect("read"), "two");
-        assert_eq!(fs::read_dir(dir.path()).expect("ls").count(), 1, "no temp file left");
+        assert_eq!(
+            fs::read_dir(dir.path()).expect("ls").count(),
+            1,
+            "no temp file left"
+        );
     }
 
     #[test]
@@ -69,7 +76,11 @@ mod tests {
         .expect_err("must fail");
         assert!(err.to_string().contains("a.txt"), "{err}");
         assert_eq!(fs::read_to_string(&path).expect("read"), "old");
-        assert_eq!(fs::read_dir(dir.path()).expect("ls").count(), 1, "temp file removed");
+        assert_eq!(
+            fs::read_dir(dir.path()).expect("ls").count(),
+            1,
+            "temp file removed"
+        );
     }
 
     #[test]

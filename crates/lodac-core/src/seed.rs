@@ -120,13 +120,21 @@ mod tests {
         let root = SeedTree::new(0);
         let expected = golden();
         assert_eq!(first(&root), expected[0], "root");
-        assert_eq!(first(&root.child("world_model")), expected[1], "world_model");
+        assert_eq!(
+            first(&root.child("world_model")),
+            expected[1],
+            "world_model"
+        );
         assert_eq!(
             first(&root.child("world_model").child("sampler")),
             expected[2],
             "world_model/sampler"
         );
-        assert_eq!(first(&SeedTree::new(42).child("eval").index(7)), expected[3], "42: eval/7");
+        assert_eq!(
+            first(&SeedTree::new(42).child("eval").index(7)),
+            expected[3],
+            "42: eval/7"
+        );
         assert_eq!(root.child("env").seed_u64(), expected[4][0], "env seed_u64");
     }
 
@@ -146,7 +154,10 @@ mod tests {
     /// The key derivation for a nested numbered path, checked against Python's `hashlib`.
     #[test]
     fn key_derivation_matches_python_hashlib() {
-        assert_eq!(SeedTree::new(42).child("eval").index(7).seed_u64(), 0xc4a20d562b747c78);
+        assert_eq!(
+            SeedTree::new(42).child("eval").index(7).seed_u64(),
+            0xc4a20d562b747c78
+        );
     }
 
     #[test]
@@ -178,14 +189,18 @@ mod tests {
         }
         let n = n as f64;
         let cov = sxy / n - (sx / n) * (sy / n);
-        let corr = cov / ((sxx / n - (sx / n).powi(2)).sqrt() * (syy / n - (sy / n).powi(2)).sqrt());
+        let corr =
+            cov / ((sxx / n - (sx / n).powi(2)).sqrt() * (syy / n - (sy / n).powi(2)).sqrt());
         assert!(corr.abs() < 4.0 / n.sqrt(), "correlation {corr}");
     }
 
     #[test]
     fn same_path_same_stream_and_recorded() {
         let root = SeedTree::new(11);
-        assert_eq!(first(&root.child("p").child("q")), first(&root.child("p").child("q")));
+        assert_eq!(
+            first(&root.child("p").child("q")),
+            first(&root.child("p").child("q"))
+        );
         let used = root.used_streams();
         assert!(used.contains_key("p/q"), "{used:?}");
     }

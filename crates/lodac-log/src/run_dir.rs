@@ -235,7 +235,11 @@ fn clear(root: &Path) -> Result<(), RunDirError> {
 fn differing_keys(a: &str, b: &str) -> Vec<String> {
     fn flatten(prefix: &str, table: &toml::Table, out: &mut Vec<(String, String)>) {
         for (k, v) in table {
-            let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+            let key = if prefix.is_empty() {
+                k.clone()
+            } else {
+                format!("{prefix}.{k}")
+            };
             match v {
                 toml::Value::Table(t) => flatten(&key, t, out),
                 other => out.push((key, other.to_string())),
@@ -288,7 +292,13 @@ mod tests {
         let root = tmp.path().join("r");
         let dir = RunDir::open(&root, Reuse::Refuse, CONFIG, "lodac x", &build()).expect("open");
         dir.write_seeds(&SeedTree::new(5)).expect("seeds");
-        for name in ["config.toml", "command.txt", "run.json", "seeds.json", "checkpoints"] {
+        for name in [
+            "config.toml",
+            "command.txt",
+            "run.json",
+            "seeds.json",
+            "checkpoints",
+        ] {
             assert!(root.join(name).exists(), "{name} missing");
         }
         let run: serde_json::Value =
@@ -332,8 +342,14 @@ mod tests {
         let dir = RunDir::open(&root, Reuse::Force, "[run]\nseed = 9\n", "again", &build())
             .expect("force");
         assert!(!dir.resumed());
-        assert!(!root.join("checkpoints/step-1").exists(), "old checkpoint removed");
-        assert_eq!(fs::read_to_string(root.join("command.txt")).expect("read"), "again\n");
+        assert!(
+            !root.join("checkpoints/step-1").exists(),
+            "old checkpoint removed"
+        );
+        assert_eq!(
+            fs::read_to_string(root.join("command.txt")).expect("read"),
+            "again\n"
+        );
         let other = tmp.path().join("not-a-run");
         fs::create_dir_all(&other).expect("mkdir");
         fs::write(other.join("precious.txt"), "keep").expect("write");

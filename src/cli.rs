@@ -1,0 +1,64 @@
+//! Command-line arguments (clap derive). Only argument shapes live here; the commands are in `cmd/`.
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand};
+
+/// Risk-sensitive offline reinforcement learning from pixels: LODAC and its baselines.
+///
+/// Every command takes its settings from layered configuration: built-in defaults < --preset <
+/// --config FILE < --set key=value. See `lodac config explain` and docs/config.md.
+#[derive(Debug, Parser)]
+#[command(name = "lodac", version = crate::version::SHORT, long_version = crate::version::LONG)]
+pub struct Cli {
+    /// More log output (-v: debug, -vv: trace). RUST_LOG, if set, takes precedence.
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    pub verbose: u8,
+    /// Only warnings and errors; no progress bars.
+    #[arg(short, long, global = true, conflicts_with = "verbose")]
+    pub quiet: bool,
+    /// The command to run.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Top-level commands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Show, explain and document the configuration.
+    #[command(subcommand)]
+    Config(ConfigCommand),
+}
+
+/// `lodac config ...`
+#[derive(Debug, Subcommand)]
+pub enum ConfigCommand {
+    /// Print the resolved configuration as TOML (the same text a run stores in config.toml).
+    Show(ConfigArgs),
+    /// Print every key with its value, where the value came from, and what it means.
+    Explain(ConfigArgs),
+    /// Write the Markdown reference of every key (docs/config.md).
+    Docs {
+        /// Where to write it.
+        #[arg(long, default_value = "docs/config.md")]
+        out: PathBuf,
+        /// Do not write; exit with an error if the file differs from what would be written.
+        #[arg(long)]
+        check: bool,
+    },
+}
+
+/// The configuration layers of a command, applied in this order.
+#[derive(Debug, Clone, Default, Args)]
+pub struct ConfigArgs {
+    /// A named preset: debug (tiny, seconds; used by tests), quick (the point_mass_risky demo, minutes),
+    /// cpu (walker_walk sized for a 2-core CPU, hours), paper (the paper's hyper-parameters, for a GPU).
+    #[arg(long, value_name = "NAME", value_parser = ["debug", "quick", "cpu", "paper"])]
+    pub preset: Option<String>,
+    /// A TOML file of overrides (repeatable; later files win).
+    #[arg(long = "config", value_name = "FILE")]
+    pub config: Vec<PathBuf>,
+    /// Override one key, e.g. --set run.seed=3 (repeatable; applied last, in order).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+}

@@ -1,0 +1,129 @@
+//! End-to-end tests of the `lodac` binary as a user runs it.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn lodac(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_lodac"))
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("run lodac")
+}
+
+fn stdout(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+#[test]
+fn help_lists_commands_and_explains_layers() {
+    let out = lodac(&["--help"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stdout(&out);
+    assert!(text.contains("config"), "{text}");
+    assert!(
+        text.contains("--preset") || text.contains("--set key=value"),
+        "{text}"
+    );
+    for sub in [&["config", "--help"][..], &["config", "explain", "--help"]] {
+        let out = lodac(sub);
+        assert!(out.status.success(), "{sub:?}: {}", stderr(&out));
+    }
+}
+
+#[test]
+fn version_names_the_commit() {
+    let out = lodac(&["--version"]);
+    assert!(out.status.success());
+    let text = stdout(&out);
+    assert!(
+        text.starts_with(&format!("lodac {}", env!("CARGO_PKG_VERSION"))),
+        "{text}"
+    );
+    assert!(text.contains("commit: "), "{text}");
+}
+
+#[test]
+fn explain_debug_preset_shows_sources() {
+    let out = lodac(&[
+        "config",
+        "explain",
+        "--preset",
+        "debug",
+        "--set",
+        "run.seed=7",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stdout(&out);
+    assert!(text.contains("from preset `debug`"), "{text}");
+    assert!(text.contains("seed = 7"), "{text}");
+    assert!(text.contains("from --set run.seed=7"), "{text}");
+}
+
+#[test]
+fn every_preset_resolves_and_show_round_trips() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    for preset in ["debug", "quick", "cpu", "paper"] {
+        let out = lodac(&["config", "show", "--preset", preset]);
+        assert!(out.status.success(), "{preset}: {}", stderr(&out));
+        let shown = stdout(&out);
+        let file = tmp.path().join(format!("{preset}.toml"));
+        std::fs::write(&file, &shown).expect("write");
+        let again = lodac(&["config", "show", "--config", file.to_str().expect("utf8")]);
+        assert!(again.status.success(), "{preset}: {}", stderr(&again));
+        assert_eq!(
+            stdout(&again),
+            shown,
+            "{preset}: show output fed back must resolve the same"
+        );
+    }
+}
+
+#[test]
+fn bad_config_input_is_a_clear_error() {
+    let out = lodac(&["config", "show", "--set", "run.sed=1"]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = stderr(&out);
+    assert!(err.contains("unknown config key `run.sed`"), "{err}");
+    assert!(err.contains("did you mean `run.seed`"), "{err}");
+
+    let out = lodac(&["config", "show", "--set", "log.progress_interval_secs=0.5"]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains(">= 1"), "{}", stderr(&out));
+
+    let out = lodac(&["config", "show", "--set", "run.seed=many"]);
+    assert!(
+        stderr(&out).contains("must be an integer"),
+        "{}",
+        stderr(&out)
+    );
+
+    let out = lodac(&["config", "show", "--config", "no/such/file.toml"]);
+    assert!(
+        stderr(&out).contains("no/such/file.toml"),
+        "{}",
+        stderr(&out)
+    );
+
+    let out = lodac(&["config", "show", "--preset", "nope"]);
+    assert_eq!(out.status.code(), Some(2), "clap rejects unknown presets");
+}
+
+#[test]
+fn config_docs_file_is_current() {
+    let committed = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/config.md");
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let fresh = tmp.path().join("config.md");
+    let out = lodac(&["config", "docs", "--out", fresh.to_str().expect("utf8")]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let fresh = std::fs::read_to_string(fresh).expect("read fresh");
+    let committed = std::fs::read_to_string(&committed).unwrap_or_default();
+    assert!(
+        fresh == committed,
+        "docs/config.md is stale: run `cargo run -- config docs` and commit it"
+    );
+}
