@@ -2,6 +2,8 @@
 //! statistics, the layered configuration machinery, atomic file writes, and the `Env` trait.
 
 pub mod fs;
+pub mod risk;
 pub mod seed;
+pub mod stats;
 
 pub use seed::SeedTree;
