@@ -78,9 +78,13 @@ impl Metrics {
     /// Like [`Metrics::create`], for resuming from a checkpoint taken at `step`: rows of
     /// `metrics.csv` and lines of `metrics.jsonl` with a later step (logged after the checkpoint by
     /// the interrupted run) are dropped so that they are not duplicated. Old TensorBoard event
-    /// files are left alone (TensorBoard shows the newest value of a repeated step).
+    /// files are left as they are; the new one starts with a restart marker at `step + 1`, which
+    /// makes TensorBoard discard their events after `step`.
     pub fn resume(dir: impl AsRef<Path>, step: u64) -> Result<Self> {
         let mut metrics = Self::create(dir)?;
+        metrics
+            .events
+            .add_session_start(tb_step(step.saturating_add(1)))?;
         metrics.csv.truncate_after(step)?;
         metrics.jsonl.truncate_after(step)?;
         Ok(metrics)

@@ -19,7 +19,8 @@
 //! `Event{wall_time, step, summary: Summary{value: [Value{..}]}}`.
 //!
 //! Field numbers used (from TensorFlow's protos):
-//! - `Event`: wall_time=1 (double), step=2 (int64), file_version=3 (string), summary=5.
+//! - `Event`: wall_time=1 (double), step=2 (int64), file_version=3 (string), summary=5,
+//!   session_log=7 (`SessionLog`: status=1, START = 1; written on resume).
 //! - `Summary`: value=1 (repeated). `Summary.Value`: tag=1, simple_value=2 (float), image=4,
 //!   histo=5, tensor=8, metadata=9.
 //! - `Summary.Image`: height=1, width=2, colorspace=3, encoded_image_string=4.
@@ -40,6 +41,9 @@ pub const HISTOGRAM_BUCKETS: usize = 30;
 
 /// `DataType::DT_STRING` in TensorFlow's `types.proto`.
 const DT_STRING: u64 = 7;
+
+/// `SessionLog.SessionStatus.START`.
+const SESSION_LOG_START: u64 = 1;
 
 /// `colorspace` value for RGB in `Summary.Image`.
 const COLORSPACE_RGB: u64 = 3;
@@ -452,6 +456,20 @@ impl EventWriter {
             .message(9, &metadata)
             .message(8, &tensor);
         self.write_value(step, &v)
+    }
+
+    /// Write `Event{wall_time, step, session_log: SessionLog{status: START}}`: a restart marker.
+    /// TensorBoard then discards events of earlier files with a step `>= step` (what a resumed run
+    /// re-logs), as it does for TensorFlow restarts.
+    pub fn add_session_start(&mut self, step: i64) -> Result<()> {
+        let mut session_log = Proto::default();
+        session_log.varint(1, SESSION_LOG_START);
+        let mut event = Proto::default();
+        event
+            .double(1, wall_time())
+            .int64(2, step)
+            .message(7, &session_log);
+        self.write_record(&event)
     }
 
     /// Flush buffered records to the file.

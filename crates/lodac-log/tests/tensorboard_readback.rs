@@ -38,6 +38,26 @@ fn python() -> PathBuf {
     venv
 }
 
+/// Run `read_events.py` on `path` (an event file or a folder of them) and parse its JSON.
+fn read_events(path: &std::path::Path) -> Value {
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests")
+        .join("read_events.py");
+    let out = Command::new(python())
+        .arg(&script)
+        .arg(path)
+        .output()
+        .expect("run python");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "read_events.py failed:\n{stderr}");
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!(
+            "bad JSON from read_events.py ({e}):\n{}\n{stderr}",
+            String::from_utf8_lossy(&out.stdout)
+        )
+    })
+}
+
 fn f(v: &Value) -> f64 {
     match v {
         Value::String(s) => s.parse().expect("NaN/Infinity spelling"),
@@ -75,22 +95,7 @@ fn tensorboard_reads_what_we_write() {
         m.event_file().to_path_buf()
     };
 
-    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests")
-        .join("read_events.py");
-    let out = Command::new(python())
-        .arg(&script)
-        .arg(&event_file)
-        .output()
-        .expect("run python");
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "read_events.py failed:\n{stderr}");
-    let got: Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
-        panic!(
-            "bad JSON from read_events.py ({e}):\n{}\n{stderr}",
-            String::from_utf8_lossy(&out.stdout)
-        )
-    });
+    let got = read_events(&event_file);
 
     assert_eq!(got["file_version"].as_f64(), Some(2.0), "brain.Event:2");
 
@@ -183,4 +188,33 @@ fn tensorboard_reads_what_we_write() {
             .len(),
         1
     );
+}
+
+#[test]
+fn tensorboard_drops_steps_relogged_after_a_resume() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    {
+        let mut m = Metrics::create(dir.path()).expect("metrics");
+        for step in 0..10 {
+            m.scalar("loss", step, step as f64).expect("scalar");
+        }
+    }
+    {
+        let mut m = Metrics::resume(dir.path(), 4).expect("resume");
+        for step in 5..8 {
+            m.scalar("loss", step, 100.0 + step as f64).expect("scalar");
+        }
+    }
+    let got = read_events(dir.path());
+    let rows: Vec<(u64, f64)> = got["scalars"]["loss"]
+        .as_array()
+        .expect("rows")
+        .iter()
+        .map(|r| (r[0].as_u64().expect("step"), f(&r[1])))
+        .collect();
+    let want: Vec<(u64, f64)> = (0..5)
+        .map(|s| (s, s as f64))
+        .chain((5..8).map(|s| (s, 100.0 + s as f64)))
+        .collect();
+    assert_eq!(rows, want);
 }
