@@ -4,21 +4,33 @@
 //! a CI job or under `nohup` a bar is a mess of carriage returns, and nobody is watching anyway. So
 //! when stderr is not a terminal, or quiet mode is on (the CLI's `-q`, via [`set_quiet`]), no bar is
 //! drawn; instead a `tracing::info!` line with position, rate and ETA is emitted every 10% of the
-//! total or every 30 seconds, whichever comes first.
+//! total or every [`log_interval`] (30 s unless set), whichever comes first.
 //!
 //! While a bar is visible, other output to stderr garbles it; wrap such prints in
 //! [`Progress::suspend`].
 
 use std::io::IsTerminal;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
-/// Interval between log lines in log mode when 10% steps are slower than this.
+/// Default interval between log lines in log mode when 10% steps are slower than this.
 pub const LOG_INTERVAL: Duration = Duration::from_secs(30);
 
 static QUIET: AtomicBool = AtomicBool::new(false);
+static LOG_INTERVAL_MS: AtomicU64 = AtomicU64::new(30_000);
+
+/// Set the interval between log lines in log mode for the whole process (config key
+/// `log.progress_interval_secs`).
+pub fn set_log_interval(interval: Duration) {
+    LOG_INTERVAL_MS.store(interval.as_millis().max(1) as u64, Ordering::Relaxed);
+}
+
+/// The interval between log lines in log mode (see [`set_log_interval`]).
+pub fn log_interval() -> Duration {
+    Duration::from_millis(LOG_INTERVAL_MS.load(Ordering::Relaxed))
+}
 
 /// Turn quiet mode on or off for the whole process: no progress bars, log lines only.
 pub fn set_quiet(quiet: bool) {
@@ -69,7 +81,7 @@ impl LogState {
             .checked_div(self.total)
             .unwrap_or(0);
         let now = Instant::now();
-        if decile > self.last_decile || now.duration_since(self.last_log) >= LOG_INTERVAL {
+        if decile > self.last_decile || now.duration_since(self.last_log) >= log_interval() {
             self.last_decile = decile;
             self.log(now, false);
         }
