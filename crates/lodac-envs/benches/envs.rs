@@ -1,0 +1,98 @@
+//! Environment throughput: env steps/s (each step renders its observation) and rendered frames/s per
+//! task, single thread, and whole episodes vectorised over rayon's pool vs serially.
+//!
+//! Run with `cargo bench -p lodac-envs`.
+
+use divan::Bencher;
+use divan::counter::ItemsCount;
+use lodac_envs::{
+    EnvConfig, RunOptions, make, random_policy, run_episodes_serial, run_episodes_with,
+};
+
+const TASKS: [&str; 2] = ["point_mass_risky", "cartpole_swingup"];
+
+fn main() {
+    divan::main();
+}
+
+fn config(task: &str) -> EnvConfig {
+    EnvConfig {
+        task: task.to_string(),
+        // One env step per agent step, so that "steps" mean the same for both tasks.
+        action_repeat: Some(1),
+        ..EnvConfig::default()
+    }
+}
+
+/// One agent step (physics + 64x64 render), single thread.
+#[divan::bench(args = TASKS)]
+fn step(bencher: Bencher, task: &str) {
+    let mut env = make(task, &config(task)).expect("make");
+    env.reset(0).expect("reset");
+    let action = vec![0.3; env.action_spec().dim];
+    bencher.counter(ItemsCount::new(1usize)).bench_local(|| {
+        let step = env.step(&action).expect("step");
+        if step.done() {
+            env.reset(1).expect("reset");
+        }
+        step.reward
+    });
+}
+
+/// One 64x64 render of the current physics state, single thread.
+#[divan::bench(args = TASKS)]
+fn render(bencher: Bencher, task: &str) {
+    let mut env = make(task, &config(task)).expect("make");
+    env.reset(0).expect("reset");
+    bencher
+        .counter(ItemsCount::new(1usize))
+        .bench_local(|| env.render());
+}
+
+const EPISODES: usize = 16;
+const EPISODE_STEPS: u32 = 100;
+
+fn episodes_config(task: &str) -> EnvConfig {
+    EnvConfig {
+        episode_steps: Some(EPISODE_STEPS),
+        ..config(task)
+    }
+}
+
+/// 16 episodes of 100 steps with a random policy, over rayon's pool (all cores).
+#[divan::bench(args = TASKS, sample_count = 20)]
+fn episodes_vectorised(bencher: Bencher, task: &str) {
+    let config = episodes_config(task);
+    let seeds: Vec<u64> = (0..EPISODES as u64).collect();
+    let dim = lodac_envs::task_info(task).expect("task").action_dim;
+    bencher
+        .counter(ItemsCount::new(EPISODES * EPISODE_STEPS as usize))
+        .bench(|| {
+            run_episodes_with(
+                &config,
+                &seeds,
+                |s| random_policy(dim, s),
+                RunOptions::default(),
+            )
+            .expect("run")
+        });
+}
+
+/// The same 16 episodes serially on one thread.
+#[divan::bench(args = TASKS, sample_count = 20)]
+fn episodes_serial(bencher: Bencher, task: &str) {
+    let config = episodes_config(task);
+    let seeds: Vec<u64> = (0..EPISODES as u64).collect();
+    let dim = lodac_envs::task_info(task).expect("task").action_dim;
+    bencher
+        .counter(ItemsCount::new(EPISODES * EPISODE_STEPS as usize))
+        .bench(|| {
+            run_episodes_serial(
+                &config,
+                &seeds,
+                |s| random_policy(dim, s),
+                RunOptions::default(),
+            )
+            .expect("run")
+        });
+}

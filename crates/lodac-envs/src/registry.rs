@@ -1,0 +1,268 @@
+//! The task registry: names, one-line descriptions, defaults, and [`make`].
+
+use lodac_core::env::{Env, EnvError};
+
+use crate::config::EnvConfig;
+use crate::wrappers::{ActionRepeat, StochasticReward, StochasticRewardParams, TimeLimit};
+use crate::{cartpole_swingup, point_mass_risky};
+
+/// What the registry knows about a task.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TaskInfo {
+    /// Registered name.
+    pub name: &'static str,
+    /// One-line description.
+    pub description: &'static str,
+    /// Episode length in environment steps when the config gives none.
+    pub default_episode_steps: u32,
+    /// Action repeat when the config gives none.
+    pub default_action_repeat: u32,
+    /// Default `r_bar` of the stochastic reward per environment step (multiplied by the action repeat),
+    /// a placeholder until a dataset calibrates it (see [`crate::calibrate_r_bar`]).
+    pub default_r_bar: f32,
+    /// Action dimension.
+    pub action_dim: usize,
+    /// Low-dimensional state dimension.
+    pub state_dim: usize,
+    /// Whether this build can make it.
+    pub available: bool,
+    /// Longer documentation, for `lodac envs info`.
+    pub details: &'static str,
+}
+
+/// The name of the MuJoCo walker, registered so that asking for it explains how to get it.
+pub const WALKER_WALK: &str = "walker_walk";
+
+const TASKS: &[TaskInfo] = &[
+    TaskInfo {
+        name: point_mass_risky::NAME,
+        description: "2-D point mass to a goal past a visible risky region (rare large penalty); built in, fast",
+        default_episode_steps: point_mass_risky::DEFAULT_EPISODE_STEPS,
+        default_action_repeat: 1,
+        // Per-step rewards of the scripted policies lie in [0.3, 1], about half of them above 0.9.
+        default_r_bar: 0.9,
+        action_dim: 2,
+        state_dim: 4,
+        available: true,
+        details: "Dynamics: unit mass, force = action * 2, damping 1.5, dt 0.05, semi-implicit Euler, walls at \
+                  |x|, |y| = 1. Start (-0.7, 0) +- 0.05, goal (0.7, 0). Reward 1 - min(|p - goal| / 2, 1), minus 6 \
+                  with probability 0.05 per step inside the red disk of radius 0.35 at the origin. State \
+                  [x, y, vx, vy]. Scripted policies: straight (risky, higher mean return) and detour (safe, \
+                  higher CVaR_0.7).",
+    },
+    TaskInfo {
+        name: cartpole_swingup::NAME,
+        description: "DMC cartpole swing-up: DMC's MJCF constants and smooth reward, RK4 at 0.01 s, tiny-skia view",
+        default_episode_steps: cartpole_swingup::DEFAULT_EPISODE_STEPS,
+        default_action_repeat: 2,
+        default_r_bar: 0.5,
+        action_dim: 1,
+        state_dim: 5,
+        available: true,
+        details: "Cart mass 1, pole mass 0.1, pole length 1 (capsule radius 0.045), gear 10, gravity 9.81, \
+                  damping 5e-4 (slider) / 2e-6 (hinge), slider range +-1.8, dt 0.01 (RK4), 1000 steps. The pole \
+                  starts down. Reward upright * centered * small_control * small_velocity (DMC tolerances). \
+                  State [x, cos, sin, x', theta']. Scripted policy: energy-pumping swing-up plus balance.",
+    },
+    TaskInfo {
+        name: WALKER_WALK,
+        description: "DMC walker walk (needs the `mujoco` feature; run `cargo xtask setup-mujoco`)",
+        default_episode_steps: 1000,
+        default_action_repeat: 2,
+        default_r_bar: 0.5,
+        action_dim: 6,
+        state_dim: 24,
+        available: false,
+        details: "The DMC walker in MuJoCo: stand height 1.2, move speed 1, 1000 env steps with action repeat 2. \
+                  Not part of this build.",
+    },
+];
+
+/// Every registered task, in a stable order.
+pub fn tasks() -> &'static [TaskInfo] {
+    TASKS
+}
+
+/// The registered names.
+pub fn names() -> Vec<&'static str> {
+    TASKS.iter().map(|t| t.name).collect()
+}
+
+fn unknown(name: &str) -> EnvError {
+    let suggestion = TASKS
+        .iter()
+        .map(|t| (strsim::jaro_winkler(name, t.name), t.name))
+        .filter(|(score, _)| *score > 0.7)
+        .max_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, n)| n.to_string());
+    EnvError::UnknownTask {
+        name: name.to_string(),
+        suggestion,
+        known: names().join(", "),
+    }
+}
+
+/// The registry entry of a task, or an error suggesting the closest name.
+pub fn task_info(name: &str) -> Result<&'static TaskInfo, EnvError> {
+    TASKS
+        .iter()
+        .find(|t| t.name == name)
+        .ok_or_else(|| unknown(name))
+}
+
+/// A multi-line description of a task, for `lodac envs info NAME`.
+pub fn info(name: &str) -> Result<String, EnvError> {
+    let t = task_info(name)?;
+    Ok(format!(
+        "{name}: {desc}\n  available: {avail}\n  action: [-1, 1]^{adim} (clipped)\n  observation: image HxWx3 u8 \
+         (default 64x64), state of {sdim} floats\n  default episode: {steps} env steps, action repeat {rep}\n  \
+         default stochastic-reward r_bar: {rbar} per env step\n  {details}\n",
+        name = t.name,
+        desc = t.description,
+        avail = if t.available {
+            "yes"
+        } else {
+            "no (see the description)"
+        },
+        adim = t.action_dim,
+        sdim = t.state_dim,
+        steps = t.default_episode_steps,
+        rep = t.default_action_repeat,
+        rbar = t.default_r_bar,
+        details = t.details,
+    ))
+}
+
+/// The resolved wrapper settings of a config for a task.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Resolved {
+    /// Action repeat.
+    pub action_repeat: u32,
+    /// Episode length in environment steps.
+    pub episode_steps: u32,
+    /// Episode length in agent steps: `ceil(episode_steps / action_repeat)`.
+    pub agent_steps: u32,
+    /// The stochastic reward, if enabled.
+    pub stochastic_reward: Option<StochasticRewardParams>,
+}
+
+/// Fills the config's omitted values with the task's defaults.
+pub fn resolve(name: &str, config: &EnvConfig) -> Result<Resolved, EnvError> {
+    config.validate()?;
+    let t = task_info(name)?;
+    let action_repeat = config.action_repeat.unwrap_or(t.default_action_repeat);
+    let episode_steps = config.episode_steps.unwrap_or(t.default_episode_steps);
+    let sr = &config.stochastic_reward;
+    Ok(Resolved {
+        action_repeat,
+        episode_steps,
+        agent_steps: episode_steps.div_ceil(action_repeat),
+        stochastic_reward: sr.enabled.then(|| StochasticRewardParams {
+            lambda: sr.lambda,
+            p0: sr.p0,
+            r_bar: sr.r_bar.unwrap_or(t.default_r_bar * action_repeat as f32),
+        }),
+    })
+}
+
+/// The bare task, without wrappers.
+pub fn make_task(name: &str, image_size: u32) -> Result<Box<dyn Env>, EnvError> {
+    let t = task_info(name)?;
+    match t.name {
+        point_mass_risky::NAME => Ok(Box::new(point_mass_risky::PointMassRisky::new(image_size))),
+        cartpole_swingup::NAME => Ok(Box::new(cartpole_swingup::CartpoleSwingup::new(image_size))),
+        _ => Err(EnvError::Unavailable {
+            task: name.to_string(),
+            reason: "it needs MuJoCo: run `cargo xtask setup-mujoco`, then build with `--features mujoco`".into(),
+        }),
+    }
+}
+
+/// The task `name` (`config.task` is ignored) with the config's wrappers:
+/// `StochasticReward(TimeLimit(ActionRepeat(task)))`, the stochastic reward only if enabled.
+pub fn make(name: &str, config: &EnvConfig) -> Result<Box<dyn Env>, EnvError> {
+    let r = resolve(name, config)?;
+    let task = make_task(name, config.image_size)?;
+    let env = TimeLimit::new(
+        ActionRepeat::new(task, r.action_repeat),
+        r.agent_steps as u64,
+    );
+    Ok(match r.stochastic_reward {
+        Some(params) => Box::new(StochasticReward::new(
+            env,
+            params,
+            config.stochastic_reward.seed,
+        )),
+        None => Box::new(env),
+    })
+}
+
+/// [`make`] of `config.task`.
+pub fn make_from_config(config: &EnvConfig) -> Result<Box<dyn Env>, EnvError> {
+    make(&config.task, config)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unknown_name_suggests_closest() {
+        let err = make("cartpole_swing", &EnvConfig::default())
+            .err()
+            .expect("unknown");
+        let msg = err.to_string();
+        assert!(msg.contains("did you mean `cartpole_swingup`"), "{msg}");
+        assert!(msg.contains("point_mass_risky"), "{msg}");
+    }
+
+    #[test]
+    fn walker_names_the_setup_command() {
+        let err = make(WALKER_WALK, &EnvConfig::default())
+            .err()
+            .expect("unavailable");
+        assert!(
+            err.to_string().contains("cargo xtask setup-mujoco"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn defaults_resolve_per_task() {
+        let r = resolve("cartpole_swingup", &EnvConfig::default()).expect("resolve");
+        assert_eq!(
+            (r.action_repeat, r.episode_steps, r.agent_steps),
+            (2, 1000, 500)
+        );
+        let r = resolve("point_mass_risky", &EnvConfig::default()).expect("resolve");
+        assert_eq!((r.action_repeat, r.agent_steps), (1, 100));
+        assert!(r.stochastic_reward.is_none());
+    }
+
+    #[test]
+    fn made_env_truncates_at_the_episode_length() {
+        let config = EnvConfig {
+            action_repeat: Some(3),
+            episode_steps: Some(10),
+            ..EnvConfig::default()
+        };
+        let mut env = make("point_mass_risky", &config).expect("make");
+        env.reset(0).expect("reset");
+        let mut n = 0;
+        loop {
+            n += 1;
+            if env.step(&[0.0, 0.0]).expect("step").truncated {
+                break;
+            }
+        }
+        assert_eq!(n, 4);
+    }
+
+    #[test]
+    fn info_mentions_the_details() {
+        for t in tasks() {
+            let text = info(t.name).expect("info");
+            assert!(text.starts_with(t.name));
+        }
+    }
+}
