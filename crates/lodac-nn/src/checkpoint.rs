@@ -1,0 +1,539 @@
+//! Checkpoints: named modules and tensors in one safetensors file.
+//!
+//! Layout: every float parameter of a module added under prefix `p` is stored as tensor `p.<path>`
+//! (the module's field path, e.g. `actor.hidden.0.weight`), little-endian f32, in burn's layout
+//! (linear weights `[d_input, d_output]`). The safetensors `__metadata__` holds three string entries:
+//! `format_version` (see [`CHECKPOINT_FORMAT_VERSION`]), `step`, and `config` (a JSON document, the run's
+//! config). Python reads it with `safetensors.numpy.load_file` and `safe_open(..).metadata()`.
+//!
+//! Loading checks every tensor against the module it goes into: a missing tensor, an extra one under
+//! the prefix, or a shape or dtype difference is a [`CheckpointError`] naming the tensor (and both
+//! shapes), never a panic. Files are written atomically ([`lodac_core::fs::atomic_write`]), so a crash
+//! mid-save leaves the previous checkpoint intact.
+
+use std::collections::{BTreeMap, HashMap, HashSet};
+use std::path::{Path, PathBuf};
+
+use burn::module::{ModuleMapper, ModuleVisitor, Param};
+use safetensors::{Dtype, SafeTensors, tensor::TensorView};
+
+use crate::{Device, Module, Tensor, TensorData};
+
+/// Version of the file layout described in the [module docs](self); bumped on incompatible changes.
+pub const CHECKPOINT_FORMAT_VERSION: u32 = 1;
+
+/// A tensor held in host memory: row-major f32 values and their shape.
+#[derive(Clone, Debug, PartialEq)]
+pub struct HostTensor {
+    /// Dimensions, outermost first.
+    pub shape: Vec<usize>,
+    /// `shape.iter().product()` values, row-major.
+    pub data: Vec<f32>,
+}
+
+impl HostTensor {
+    /// Read a device tensor back to the host (converted to f32).
+    ///
+    /// # Shapes
+    /// - `t`: any; `shape` is `t.dims()`
+    pub fn from_tensor<const D: usize>(t: Tensor<D>) -> Self {
+        let shape = t.dims().to_vec();
+        let data = t.into_data().convert::<f32>();
+        let data = data
+            .try_into_vec::<f32>()
+            .unwrap_or_else(|e| panic!("f32 conversion of a tensor failed: {e:?}"));
+        Self { shape, data }
+    }
+
+    /// Put on `device` as a rank-`D` tensor; the rank must match `shape.len()`.
+    pub fn to_tensor<const D: usize>(&self, device: &Device) -> Option<Tensor<D>> {
+        (self.shape.len() == D).then(|| {
+            Tensor::from_data(
+                TensorData::new(self.data.clone(), self.shape.clone()),
+                device,
+            )
+        })
+    }
+}
+
+/// Metadata stored with the tensors.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CheckpointMeta {
+    /// Layout version the file was written with.
+    pub format_version: u32,
+    /// Training step (gradient updates) at which it was written.
+    pub step: u64,
+    /// The run's configuration.
+    pub config: serde_json::Value,
+}
+
+/// Why a checkpoint could not be written or read. Every variant names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    /// Reading or writing the file failed.
+    #[error("checkpoint {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The bytes are not a valid safetensors file (truncated, corrupt header, bad offsets).
+    #[error("checkpoint {path}: not a valid safetensors file ({message}); truncated or corrupt?")]
+    Corrupt {
+        /// The file.
+        path: PathBuf,
+        /// The parser's complaint.
+        message: String,
+    },
+    /// The `__metadata__` entries are missing or malformed, or the version is not this build's.
+    #[error("checkpoint {path}: metadata: {message}")]
+    Metadata {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// A tensor the module needs is not in the file.
+    #[error("checkpoint {path}: tensor `{name}` is missing (different model architecture?)")]
+    Missing {
+        /// The file.
+        path: PathBuf,
+        /// The tensor name.
+        name: String,
+    },
+    /// The file has a tensor under the module's prefix that the module has no parameter for.
+    #[error(
+        "checkpoint {path}: tensor `{name}` has no matching parameter in the module (different model architecture?)"
+    )]
+    Unexpected {
+        /// The file.
+        path: PathBuf,
+        /// The tensor name.
+        name: String,
+    },
+    /// A tensor's shape differs from the module's parameter.
+    #[error(
+        "checkpoint {path}: tensor `{name}` has shape {found:?} in the file but the module expects {expected:?}"
+    )]
+    ShapeMismatch {
+        /// The file.
+        path: PathBuf,
+        /// The tensor name.
+        name: String,
+        /// The module's shape.
+        expected: Vec<usize>,
+        /// The file's shape.
+        found: Vec<usize>,
+    },
+    /// A tensor has another rank than asked for.
+    #[error(
+        "checkpoint {path}: tensor `{name}` has shape {found:?} in the file but a rank-{expected_rank} tensor was asked for"
+    )]
+    RankMismatch {
+        /// The file.
+        path: PathBuf,
+        /// The tensor name.
+        name: String,
+        /// The rank asked for.
+        expected_rank: usize,
+        /// The file's shape.
+        found: Vec<usize>,
+    },
+    /// A tensor is stored in a dtype other than f32.
+    #[error("checkpoint {path}: tensor `{name}` has dtype {dtype}, expected F32")]
+    Dtype {
+        /// The file.
+        path: PathBuf,
+        /// The tensor name.
+        name: String,
+        /// The stored dtype.
+        dtype: String,
+    },
+    /// Two tensors were added under the same name.
+    #[error("checkpoint {path}: tensor `{name}` added twice")]
+    Duplicate {
+        /// The file.
+        path: PathBuf,
+        /// The tensor name.
+        name: String,
+    },
+}
+
+/// Collects a checkpoint in memory; [`save`](Self::save) writes it.
+#[derive(Clone, Debug)]
+pub struct CheckpointWriter {
+    meta: CheckpointMeta,
+    tensors: BTreeMap<String, HostTensor>,
+    duplicate: Option<String>,
+}
+
+/// Visits a module's float parameters with their field paths.
+struct NamedVisit<F> {
+    path: Vec<String>,
+    f: F,
+}
+
+impl<F: FnMut(String, HostTensor)> ModuleVisitor for NamedVisit<F> {
+    fn enter_module(&mut self, name: &str, _container_type: &str) {
+        self.path.push(name.to_string());
+    }
+    fn exit_module(&mut self, _name: &str, _container_type: &str) {
+        self.path.pop();
+    }
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        // `transform_for_save` applies the parameter's save mapper (e.g. a column-layout Linear
+        // stores its weight transposed), so the file always holds the canonical layout.
+        let t = param.transform_for_save().val();
+        (self.f)(self.path.join("."), HostTensor::from_tensor(t));
+    }
+}
+
+fn join(prefix: &str, path: &str) -> String {
+    match (prefix.is_empty(), path.is_empty()) {
+        (true, _) => path.to_string(),
+        (false, true) => prefix.to_string(),
+        (false, false) => format!("{prefix}.{path}"),
+    }
+}
+
+/// A module's float parameters by field path (e.g. `hidden.0.weight`), read back to the host.
+pub fn module_tensors<M: Module>(module: &M) -> BTreeMap<String, HostTensor> {
+    let mut out = BTreeMap::new();
+    let mut v = NamedVisit {
+        path: Vec::new(),
+        f: |name, t| {
+            out.insert(name, t);
+        },
+    };
+    module.visit(&mut v);
+    out
+}
+
+impl CheckpointWriter {
+    /// An empty checkpoint for training step `step` of a run with this config.
+    pub fn new(step: u64, config: serde_json::Value) -> Self {
+        Self {
+            meta: CheckpointMeta {
+                format_version: CHECKPOINT_FORMAT_VERSION,
+                step,
+                config,
+            },
+            tensors: BTreeMap::new(),
+            duplicate: None,
+        }
+    }
+
+    fn insert(&mut self, name: String, t: HostTensor) {
+        if self.tensors.insert(name.clone(), t).is_some() && self.duplicate.is_none() {
+            self.duplicate = Some(name);
+        }
+    }
+
+    /// Add every float parameter of `module` as `prefix.<field path>` (reads them back from the device
+    /// now, so the module may change afterwards).
+    pub fn add_module<M: Module>(&mut self, prefix: &str, module: &M) -> &mut Self {
+        for (path, t) in module_tensors(module) {
+            self.insert(join(prefix, &path), t);
+        }
+        self
+    }
+
+    /// Add one tensor (e.g. a learned temperature `log_alpha`).
+    ///
+    /// # Shapes
+    /// - `t`: any; stored with its shape
+    pub fn add_tensor<const D: usize>(&mut self, name: &str, t: &Tensor<D>) -> &mut Self {
+        self.insert(name.to_string(), HostTensor::from_tensor(t.clone()));
+        self
+    }
+
+    /// The tensors collected so far.
+    pub fn tensors(&self) -> &BTreeMap<String, HostTensor> {
+        &self.tensors
+    }
+
+    /// The safetensors bytes of this checkpoint (what [`save`](Self::save) writes).
+    pub fn to_bytes(&self) -> Result<Vec<u8>, String> {
+        let bytes: Vec<(&String, Vec<u8>)> = self
+            .tensors
+            .iter()
+            .map(|(name, t)| (name, t.data.iter().flat_map(|x| x.to_le_bytes()).collect()))
+            .collect();
+        let views = bytes
+            .iter()
+            .zip(self.tensors.values())
+            .map(|((name, b), t)| {
+                TensorView::new(Dtype::F32, t.shape.clone(), b)
+                    .map(|v| (name.as_str(), v))
+                    .map_err(|e| format!("tensor `{name}`: {e}"))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let mut meta = HashMap::new();
+        meta.insert(
+            "format_version".to_string(),
+            self.meta.format_version.to_string(),
+        );
+        meta.insert("step".to_string(), self.meta.step.to_string());
+        meta.insert("config".to_string(), self.meta.config.to_string());
+        safetensors::serialize(views, Some(meta)).map_err(|e| e.to_string())
+    }
+
+    /// Write to `path` atomically (a reader sees the old file or the new one).
+    pub fn save(&self, path: impl AsRef<Path>) -> Result<(), CheckpointError> {
+        let path = path.as_ref();
+        if let Some(name) = &self.duplicate {
+            return Err(CheckpointError::Duplicate {
+                path: path.to_path_buf(),
+                name: name.clone(),
+            });
+        }
+        let bytes = self
+            .to_bytes()
+            .map_err(|message| CheckpointError::Corrupt {
+                path: path.to_path_buf(),
+                message,
+            })?;
+        lodac_core::fs::atomic_write(path, bytes).map_err(|source| CheckpointError::Io {
+            path: path.to_path_buf(),
+            source,
+        })
+    }
+}
+
+/// A checkpoint read from disk and validated (header, offsets, dtypes, metadata).
+#[derive(Clone, Debug)]
+pub struct CheckpointReader {
+    path: PathBuf,
+    meta: CheckpointMeta,
+    tensors: BTreeMap<String, HostTensor>,
+}
+
+impl CheckpointReader {
+    /// Read and validate `path`.
+    pub fn open(path: impl AsRef<Path>) -> Result<Self, CheckpointError> {
+        let path = path.as_ref().to_path_buf();
+        let bytes = std::fs::read(&path).map_err(|source| CheckpointError::Io {
+            path: path.clone(),
+            source,
+        })?;
+        Self::from_bytes(path, &bytes)
+    }
+
+    /// Parse checkpoint bytes; `path` is only used in error messages.
+    pub fn from_bytes(path: PathBuf, bytes: &[u8]) -> Result<Self, CheckpointError> {
+        let corrupt = |e: safetensors::SafeTensorError| CheckpointError::Corrupt {
+            path: path.clone(),
+            message: e.to_string(),
+        };
+        let st = SafeTensors::deserialize(bytes).map_err(corrupt)?;
+        let (_, header) = SafeTensors::read_metadata(bytes).map_err(corrupt)?;
+        let meta_err = |message: String| CheckpointError::Metadata {
+            path: path.clone(),
+            message,
+        };
+        let entries = header
+            .metadata()
+            .as_ref()
+            .ok_or_else(|| meta_err("no __metadata__ (not written by lodac?)".into()))?;
+        let get = |key: &str| {
+            entries
+                .get(key)
+                .ok_or_else(|| meta_err(format!("no `{key}` entry (not written by lodac?)")))
+        };
+        let format_version: u32 = get("format_version")?
+            .parse()
+            .map_err(|e| meta_err(format!("format_version: {e}")))?;
+        if format_version != CHECKPOINT_FORMAT_VERSION {
+            return Err(meta_err(format!(
+                "format version {format_version}, this build reads version {CHECKPOINT_FORMAT_VERSION}"
+            )));
+        }
+        let step: u64 = get("step")?
+            .parse()
+            .map_err(|e| meta_err(format!("step: {e}")))?;
+        let config: serde_json::Value = serde_json::from_str(get("config")?)
+            .map_err(|e| meta_err(format!("config is not JSON: {e}")))?;
+
+        let mut tensors = BTreeMap::new();
+        for (name, view) in st.iter() {
+            if view.dtype() != Dtype::F32 {
+                return Err(CheckpointError::Dtype {
+                    path: path.clone(),
+                    name: name.to_string(),
+                    dtype: format!("{:?}", view.dtype()),
+                });
+            }
+            let data = view
+                .data()
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect();
+            tensors.insert(
+                name.to_string(),
+                HostTensor {
+                    shape: view.shape().to_vec(),
+                    data,
+                },
+            );
+        }
+        Ok(Self {
+            path,
+            meta: CheckpointMeta {
+                format_version,
+                step,
+                config,
+            },
+            tensors,
+        })
+    }
+
+    /// The file this was read from.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Step, config and format version.
+    pub fn meta(&self) -> &CheckpointMeta {
+        &self.meta
+    }
+
+    /// All tensors by name.
+    pub fn tensors(&self) -> &BTreeMap<String, HostTensor> {
+        &self.tensors
+    }
+
+    /// One tensor on `device`, rank and shape checked against `expected` (`None`: any shape of rank D).
+    ///
+    /// # Shapes
+    /// - returns: `expected` (or the stored shape)
+    pub fn tensor<const D: usize>(
+        &self,
+        name: &str,
+        expected: Option<[usize; D]>,
+        device: &Device,
+    ) -> Result<Tensor<D>, CheckpointError> {
+        let t = self
+            .tensors
+            .get(name)
+            .ok_or_else(|| CheckpointError::Missing {
+                path: self.path.clone(),
+                name: name.to_string(),
+            })?;
+        if let Some(e) = expected
+            && e.as_slice() != t.shape.as_slice()
+        {
+            return Err(CheckpointError::ShapeMismatch {
+                path: self.path.clone(),
+                name: name.to_string(),
+                expected: e.to_vec(),
+                found: t.shape.clone(),
+            });
+        }
+        t.to_tensor::<D>(device)
+            .ok_or_else(|| CheckpointError::RankMismatch {
+                path: self.path.clone(),
+                name: name.to_string(),
+                expected_rank: D,
+                found: t.shape.clone(),
+            })
+    }
+
+    /// Load `module`'s parameters from the tensors under `prefix` (as written by
+    /// [`CheckpointWriter::add_module`]). Each parameter keeps its id, device and `require_grad`
+    /// setting. Every tensor under the prefix must be used and every parameter found, with equal
+    /// shapes.
+    pub fn load_module<M: Module>(&self, prefix: &str, module: M) -> Result<M, CheckpointError> {
+        load_module_from(&self.path, &self.tensors, prefix, module)
+    }
+}
+
+/// Replaces a module's float parameters with named host tensors, recording the first error.
+struct LoadMapper<'a> {
+    file: &'a Path,
+    tensors: &'a BTreeMap<String, HostTensor>,
+    prefix: &'a str,
+    path: Vec<String>,
+    used: HashSet<String>,
+    error: Option<CheckpointError>,
+}
+
+impl ModuleMapper for LoadMapper<'_> {
+    fn enter_module(&mut self, name: &str, _container_type: &str) {
+        self.path.push(name.to_string());
+    }
+    fn exit_module(&mut self, _name: &str, _container_type: &str) {
+        self.path.pop();
+    }
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        if self.error.is_some() {
+            return param;
+        }
+        let name = join(self.prefix, &self.path.join("."));
+        let expected = param.lazy_shape().to_vec();
+        let Some(host) = self.tensors.get(&name) else {
+            self.error = Some(CheckpointError::Missing {
+                path: self.file.to_path_buf(),
+                name,
+            });
+            return param;
+        };
+        self.used.insert(name.clone());
+        let mismatch = || CheckpointError::ShapeMismatch {
+            path: self.file.to_path_buf(),
+            name: name.clone(),
+            expected: expected.clone(),
+            found: host.shape.clone(),
+        };
+        let Some(t) = host.to_tensor::<D>(&param.lazy_device()) else {
+            self.error = Some(mismatch());
+            return param;
+        };
+        let id = param.id;
+        // `transform_for_load` moves to the parameter's device, applies its load mapper (the
+        // inverse of the save mapper) and restores its require_grad setting.
+        let loaded = param.transform_for_load(t, id);
+        if loaded.lazy_shape().to_vec() != expected {
+            self.error = Some(mismatch());
+        }
+        loaded
+    }
+}
+
+/// Load `module`'s float parameters from `tensors` (names `prefix.<field path>`); `file` names the
+/// source in errors. See [`CheckpointReader::load_module`].
+pub fn load_module_from<M: Module>(
+    file: &Path,
+    tensors: &BTreeMap<String, HostTensor>,
+    prefix: &str,
+    module: M,
+) -> Result<M, CheckpointError> {
+    let mut mapper = LoadMapper {
+        file,
+        tensors,
+        prefix,
+        path: Vec::new(),
+        used: HashSet::new(),
+        error: None,
+    };
+    let module = module.map(&mut mapper);
+    if let Some(e) = mapper.error {
+        return Err(e);
+    }
+    let under_prefix = |name: &str| {
+        prefix.is_empty()
+            || name
+                .strip_prefix(prefix)
+                .is_some_and(|rest| rest.is_empty() || rest.starts_with('.'))
+    };
+    if let Some(extra) = tensors
+        .keys()
+        .find(|n| under_prefix(n) && !mapper.used.contains(n.as_str()))
+    {
+        return Err(CheckpointError::Unexpected {
+            path: file.to_path_buf(),
+            name: extra.clone(),
+        });
+    }
+    Ok(module)
+}

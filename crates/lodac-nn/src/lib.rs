@@ -1,0 +1,46 @@
+//! Neural-network layer of lodac: the only crate that names the tensor backend.
+//!
+//! Everything above this crate builds models from [`Tensor`], [`Module`] and the helpers here, and never
+//! depends on `burn` directly (it is re-exported as [`burn`] for deriving modules). What is here is what
+//! burn 0.22 lacks or sets differently from PyTorch, which the paper's reference code uses:
+//!
+//! - [`device`]: backend selection ([`BackendKind`]: pure-Rust CPU `flex` by default, CUDA behind the
+//!   `cuda` feature) and [`seed`].
+//! - [`mlp`]: [`Mlp`] with PyTorch-default initialisation and optional LayerNorm.
+//! - [`optim`]: [`Adam`] with PyTorch's defaults (eps 1e-8, not burn's 1e-5) and *global-norm* gradient
+//!   clipping (burn clips per parameter only), one call per update.
+//! - [`polyak`]: [`polyak_update`] for target networks.
+//! - [`ops`]: [`logsumexp`].
+//! - [`checkpoint`]: named modules and tensors in one safetensors file with JSON metadata, shape-checked
+//!   loading, atomic writes.
+//!
+//! # Conventions
+//!
+//! Tensors have no backend type parameter in burn 0.22: a [`Tensor<D>`] lives on a [`Device`], and
+//! gradients are recorded only for tensors created on an autodiff device ([`Device::autodiff`]).
+//! Linear weights are stored `[d_input, d_output]` (burn's row layout), the transpose of PyTorch's
+//! `[out, in]`.
+
+pub mod checkpoint;
+pub mod device;
+pub mod mlp;
+pub mod ops;
+pub mod optim;
+pub mod polyak;
+
+/// The tensor library, re-exported so that other crates can `#[derive(Module)]` without naming it in
+/// their own `Cargo.toml` (write `use lodac_nn::burn;` next to the derive).
+pub use burn;
+
+pub use burn::module::{Module, Param};
+pub use burn::tensor::{Bool, Device, Distribution, Int, Tensor, TensorData};
+
+pub use checkpoint::{
+    CHECKPOINT_FORMAT_VERSION, CheckpointError, CheckpointMeta, CheckpointReader, CheckpointWriter,
+    HostTensor, load_module_from, module_tensors,
+};
+pub use device::{BackendKind, default_device, seed};
+pub use mlp::{Activation, Mlp, MlpConfig};
+pub use ops::logsumexp;
+pub use optim::{Adam, AdamConfig, GradNorm, GradientsParams, clip_grad_norm, global_grad_norm};
+pub use polyak::polyak_update;
