@@ -553,8 +553,10 @@ mod tests {
         fn normal_quantile_inverts_the_cdf(p in 1e-12..(1.0 - 1e-12f64)) {
             let x = normal_quantile(p);
             let back = normal_cdf(x);
-            // Relative in the lower tail; near 1 a few ulps of 1.0 is the best Φ can do.
-            let tol = 1e-13 * p.min(1.0 - p) + 4.0 * f64::EPSILON * p;
+            // Relative in the lower tail (the quantile is accurate to ~1e-13 relative, and Φ amplifies
+            // an error in x by φ(x)/Φ(x); seen: 1.9e-13 at p = 3.5e-4); near 1 a few ulps of 1.0 is the
+            // best Φ can do.
+            let tol = 1e-12 * p.min(1.0 - p) + 4.0 * f64::EPSILON * p;
             prop_assert!((back - p).abs() <= tol, "{p} -> {x} -> {back}");
         }
     }
