@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::cli::ConfigArgs;
 
-/// The whole configuration. Sections map to TOML tables: `[run]`, `[log]`.
+/// The whole configuration. Sections map to TOML tables: `[run]`, `[log]`, `[env]`.
 #[derive(Clone, Debug, Default, Serialize, Deserialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct LodacConfig {
@@ -19,6 +19,8 @@ pub struct LodacConfig {
     pub run: RunConfig,
     /// Which metric sinks a run writes.
     pub log: LogConfig,
+    /// The environment: task, observation size, action repeat, episode length, stochastic reward (App. B).
+    pub env: lodac_envs::EnvConfig,
 }
 
 /// Run-wide settings.
@@ -87,7 +89,8 @@ pub fn preset(name: &str) -> anyhow::Result<&'static str> {
         })
 }
 
-/// Resolve the configuration from the command line's `--preset`, `--config` and `--set`, in that order.
+/// Resolve the configuration from the command line's `--preset`, `--config` and `--set`, in that order,
+/// and apply its process-wide `[log]` settings (every command resolves its configuration once, first).
 pub fn resolve_args(args: &ConfigArgs) -> anyhow::Result<Resolved<LodacConfig>> {
     let mut layers = Vec::new();
     if let Some(name) = &args.preset {
@@ -102,7 +105,16 @@ pub fn resolve_args(args: &ConfigArgs) -> anyhow::Result<Resolved<LodacConfig>> 
     for expr in &args.set {
         layers.push(Layer::from_set(expr)?);
     }
-    Ok(resolve(&layers)?)
+    let resolved = resolve(&layers)?;
+    apply_log_settings(&resolved.value);
+    Ok(resolved)
+}
+
+/// Apply the process-wide settings of `[log]` (progress log interval) before a long-running stage.
+fn apply_log_settings(config: &LodacConfig) {
+    lodac_log::progress::set_log_interval(std::time::Duration::from_secs_f64(
+        config.log.progress_interval_secs,
+    ));
 }
 
 /// The Markdown reference of every key, as written to `docs/config.md`.

@@ -13,8 +13,10 @@ use cli::{Cli, Command};
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     init_tracing(&cli);
+    lodac_log::progress::set_quiet(cli.quiet);
     let result = match cli.command {
         Command::Config(command) => cmd::config::run(command),
+        Command::Env(command) => cmd::env::run(command),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

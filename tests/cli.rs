@@ -127,3 +127,44 @@ fn config_docs_file_is_current() {
         "docs/config.md is stale: run `cargo run -- config docs` and commit it"
     );
 }
+
+#[test]
+fn env_list_info_and_render_work() {
+    let out = lodac(&["env", "list"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    for task in ["point_mass_risky", "cartpole_swingup", "walker_walk"] {
+        assert!(stdout(&out).contains(task), "{}", stdout(&out));
+    }
+    let out = lodac(&["env", "info", "cartpole_swingup"]);
+    assert!(
+        out.status.success() && stdout(&out).contains("action"),
+        "{}",
+        stderr(&out)
+    );
+    let out = lodac(&["env", "info", "cartpole_swingp"]);
+    assert!(!out.status.success());
+    assert!(
+        stderr(&out).contains("cartpole_swingup"),
+        "suggests: {}",
+        stderr(&out)
+    );
+
+    let tmp = tempfile::tempdir().expect("tempdir");
+    for task in ["point_mass_risky", "cartpole_swingup"] {
+        let dir = tmp.path().join(task);
+        let out = lodac(&[
+            "env",
+            "render",
+            task,
+            "--steps",
+            "12",
+            "--out",
+            dir.to_str().expect("utf8"),
+            "--set",
+            "env.image_size=32",
+        ]);
+        assert!(out.status.success(), "{task}: {}", stderr(&out));
+        assert!(dir.join("contact_sheet.png").is_file());
+        assert!(dir.join("frame_0012.png").is_file());
+    }
+}
