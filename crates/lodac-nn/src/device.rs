@@ -3,10 +3,18 @@
 //! burn 0.22 picks the backend at run time from a [`Device`] value rather than a type parameter, so a
 //! model is written once and placed with [`BackendKind::device`]. The default is burn's pure-Rust CPU
 //! backend `flex` with autodiff: it needs nothing but `cargo build` on every machine.
+//!
+//! There is no `cuda` feature yet: burn 0.22.1's `cuda` feature pulls in `cubecl-llvm`, whose build
+//! script (`tracel-llvm-bundler`) downloads an LLVM bundle from the network at build time, so
+//! `cargo check --features cuda` fails on an offline machine. [`BackendKind::Cuda`] exists so that
+//! configs can name it; adding the feature means `cuda = ["burn/cuda"]` in this crate's
+//! `Cargo.toml` and a `Device::cuda(index).autodiff()` arm in [`BackendKind::device`].
 
 use serde::{Deserialize, Serialize};
 
-use crate::Device;
+use burn::module::{ModuleVisitor, Param};
+
+use crate::{Device, Module, Tensor};
 
 /// Which tensor backend to run on. Serialisable so it can sit in a config file.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -15,13 +23,14 @@ pub enum BackendKind {
     /// burn's pure-Rust CPU backend (`flex`, with SIMD kernels and rayon threads).
     #[default]
     Flex,
-    /// burn's CUDA backend on the GPU with this index. Only in builds with the `cuda` feature.
+    /// burn's CUDA backend on the GPU with this index. Not available in this build (see the module
+    /// docs); [`BackendKind::device`] returns an error for it.
     Cuda(usize),
 }
 
 /// Error for a backend this build cannot run.
 #[derive(Debug, thiserror::Error)]
-#[error("backend {0:?} is not available in this build (rebuild lodac with `--features cuda`)")]
+#[error("backend {0:?} is not available in this build of lodac (only `flex`, the CPU backend)")]
 pub struct BackendUnavailable(pub BackendKind);
 
 impl BackendKind {
@@ -30,9 +39,6 @@ impl BackendKind {
     pub fn device(self) -> Result<Device, BackendUnavailable> {
         match self {
             BackendKind::Flex => Ok(Device::flex().autodiff()),
-            #[cfg(feature = "cuda")]
-            BackendKind::Cuda(index) => Ok(Device::cuda(index).autodiff()),
-            #[cfg(not(feature = "cuda"))]
             BackendKind::Cuda(_) => Err(BackendUnavailable(self)),
         }
     }
@@ -47,9 +53,30 @@ pub fn default_device() -> Device {
 /// dropout).
 ///
 /// flex keeps one generator per process (a mutex-guarded static), so the seed is global, not per
-/// device: reproducibility needs the random draws to happen in a fixed order after the call. Models
-/// built with [`MlpConfig::init`](crate::MlpConfig::init) draw all their parameters at construction
-/// (not lazily at first use) for that reason.
+/// device: reproducibility needs the random draws to happen in a fixed order after the call. burn's
+/// layers draw their parameters lazily, at first use; [`init_params`] draws them at construction
+/// instead ([`MlpConfig::init`](crate::MlpConfig::init) calls it).
 pub fn seed(device: &Device, seed: u64) {
     device.seed(seed);
+}
+
+/// Visits every float parameter and reads it, which runs a lazy initialiser.
+struct ForceInit;
+
+impl ModuleVisitor for ForceInit {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let _ = param.val();
+    }
+}
+
+/// Draw all of `module`'s lazily initialised parameters now, in visiting order. Call it right after
+/// building a module from burn layers (`LinearConfig::init`, ...).
+///
+/// burn 0.22 initialises a parameter at its first use, and clones share that pending initialiser.
+/// Without this, (a) the random draws happen in first-use order rather than construction order, and
+/// (b) `let target = online.clone().no_grad();` also turns off gradients of `online`, because
+/// `no_grad` on a not-yet-initialised clone edits the shared initialiser (observed in 0.22.1).
+pub fn init_params<M: Module>(module: M) -> M {
+    module.visit(&mut ForceInit);
+    module
 }

@@ -4,14 +4,14 @@
 //! depends on `burn` directly (it is re-exported as [`burn`] for deriving modules). What is here is what
 //! burn 0.22 lacks or sets differently from PyTorch, which the paper's reference code uses:
 //!
-//! - [`device`]: backend selection ([`BackendKind`]: pure-Rust CPU `flex` by default, CUDA behind the
-//!   `cuda` feature) and [`seed`].
-//! - [`mlp`]: [`Mlp`] with PyTorch-default initialisation and optional LayerNorm.
-//! - [`optim`]: [`Adam`] with PyTorch's defaults (eps 1e-8, not burn's 1e-5) and *global-norm* gradient
+//! - [`device`] — backend selection ([`BackendKind`]: pure-Rust CPU `flex`; no CUDA feature yet, see
+//!   [`device`]) and [`seed`].
+//! - [`mlp`] — [`Mlp`] with PyTorch-default initialisation and optional LayerNorm.
+//! - [`optim`] — [`Adam`] with PyTorch's defaults (eps 1e-8, not burn's 1e-5) and *global-norm* gradient
 //!   clipping (burn clips per parameter only), one call per update.
-//! - [`polyak`]: [`polyak_update`] for target networks.
-//! - [`ops`]: [`logsumexp`].
-//! - [`checkpoint`]: named modules and tensors in one safetensors file with JSON metadata, shape-checked
+//! - [`polyak`] — [`polyak_update`] for target networks.
+//! - [`ops`] — [`logsumexp`](ops::logsumexp).
+//! - [`checkpoint`] — named modules and tensors in one safetensors file with JSON metadata, shape-checked
 //!   loading, atomic writes.
 //!
 //! # Conventions
@@ -20,6 +20,36 @@
 //! gradients are recorded only for tensors created on an autodiff device ([`Device::autodiff`]).
 //! Linear weights are stored `[d_input, d_output]` (burn's row layout), the transpose of PyTorch's
 //! `[out, in]`.
+//!
+//! # A module, a training step, a target network
+//!
+//! ```
+//! use lodac_nn::burn; // the derive below expands to `burn::...` paths
+//! use lodac_nn::{
+//!     AdamConfig, Mlp, MlpConfig, Module, Tensor, default_device, polyak_update, seed, target_network,
+//! };
+//!
+//! #[derive(Module, Debug)]
+//! struct Critic {
+//!     q: Mlp,
+//! }
+//!
+//! let device = default_device(); // flex + autodiff
+//! seed(&device, 0);
+//! let mut critic = Critic { q: MlpConfig::new(4, [32, 32], 1).init(&device) };
+//! // A target network: a copy that never records gradients.
+//! let mut target = target_network(&critic);
+//! let mut opt = AdamConfig::new(3e-4).with_max_grad_norm(10.0).init();
+//!
+//! let obs = Tensor::<2>::zeros([8, 4], &device);
+//! let y = Tensor::<2>::ones([8, 1], &device);
+//! let loss = (critic.q.forward(obs) - y).square().mean(); // [1]
+//! let (updated, grad_norm) = opt.step(critic, loss); // the optimizer takes the module by value
+//! critic = updated;
+//! target = polyak_update(target, &critic, 0.005);
+//! assert!(grad_norm.to_f32() > 0.0);
+//! # let _ = target;
+//! ```
 
 pub mod checkpoint;
 pub mod device;
@@ -39,8 +69,8 @@ pub use checkpoint::{
     CHECKPOINT_FORMAT_VERSION, CheckpointError, CheckpointMeta, CheckpointReader, CheckpointWriter,
     HostTensor, load_module_from, module_tensors,
 };
-pub use device::{BackendKind, default_device, seed};
+pub use device::{BackendKind, BackendUnavailable, default_device, init_params, seed};
 pub use mlp::{Activation, Mlp, MlpConfig};
 pub use ops::logsumexp;
 pub use optim::{Adam, AdamConfig, GradNorm, GradientsParams, clip_grad_norm, global_grad_norm};
-pub use polyak::polyak_update;
+pub use polyak::{polyak_update, target_network};

@@ -97,13 +97,12 @@ impl MlpConfig {
             d_in = width;
         }
         let output = LinearConfig::new(d_in, self.output).init(device);
-        Mlp {
+        crate::init_params(Mlp {
             hidden,
             norms,
             output,
             activation: self.activation,
-        }
-        .materialize()
+        })
     }
 }
 

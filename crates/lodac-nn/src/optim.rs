@@ -158,10 +158,16 @@ impl Adam {
 struct SquaredNorm<'a> {
     grads: &'a GradientsParams,
     total: Option<Tensor<1>>,
+    seen: Vec<ParamId>,
 }
 
 impl ModuleVisitor for SquaredNorm<'_> {
     fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        // A parameter shared by two submodules is visited twice; count it once.
+        if self.seen.contains(&param.id) {
+            return;
+        }
+        self.seen.push(param.id);
         if let Some(g) = self.grads.get::<D>(param.id) {
             let sq = g.square().sum();
             self.total = Some(match self.total.take() {
@@ -199,7 +205,11 @@ impl ModuleVisitor for Scale<'_> {
 /// # Shapes
 /// - returns: `[1]`
 pub fn global_grad_norm<M: Module>(module: &M, grads: &GradientsParams) -> GradNorm {
-    let mut v = SquaredNorm { grads, total: None };
+    let mut v = SquaredNorm {
+        grads,
+        total: None,
+        seen: Vec::new(),
+    };
     module.visit(&mut v);
     let total = match v.total {
         Some(t) => t.sqrt(),

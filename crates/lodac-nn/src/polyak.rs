@@ -82,3 +82,10 @@ pub fn polyak_update<M: Module>(target: M, online: &M, tau: f64) -> M {
     );
     target
 }
+
+/// A target network for `online`: a copy of its current parameters that records no gradients
+/// (`online.clone().no_grad()`, after forcing `online`'s lazy initialisation so that `no_grad` cannot
+/// reach the online module through a shared initialiser; see [`init_params`](crate::init_params)).
+pub fn target_network<M: Module>(online: &M) -> M {
+    crate::init_params(online.clone()).no_grad()
+}

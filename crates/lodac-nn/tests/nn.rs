@@ -319,3 +319,25 @@ fn same_seed_same_init_and_losses() {
     let (init_c, _) = seeded_run(8);
     assert_ne!(init_a, init_c, "another seed, other parameters");
 }
+
+#[test]
+fn target_network_leaves_online_trainable() {
+    let device = default_device();
+    let online = MlpConfig::new(4, [8], 1).init(&device);
+    let target = lodac_nn::target_network(&online);
+    assert!(online.output.weight.val().is_require_grad());
+    assert!(!target.output.weight.val().is_require_grad());
+    assert_eq!(
+        module_tensors(&online),
+        module_tensors(&target),
+        "same values"
+    );
+
+    // A module built from burn layers directly is lazy until `init_params`; then a clone's
+    // `no_grad` cannot reach the original.
+    let lazy = lodac_nn::burn::nn::LinearConfig::new(3, 2).init(&device);
+    let lazy = lodac_nn::init_params(lazy);
+    let frozen = lazy.clone().no_grad();
+    assert!(lazy.weight.val().is_require_grad());
+    assert!(!frozen.weight.val().is_require_grad());
+}
