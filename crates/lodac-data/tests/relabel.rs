@@ -1,5 +1,6 @@
 //! App. B relabelling: r_bar calibration (ties included) and the penalty's frequency, placement and
 //! reproducibility.
+#![allow(clippy::needless_range_loop)] // indices are the row numbers the assertions talk about
 
 mod common;
 

@@ -1,4 +1,5 @@
 //! Sequence and transition sampling: never across episode ends, deterministic, documented shapes.
+#![allow(clippy::needless_range_loop)] // indices are the row numbers the assertions talk about
 
 mod common;
 

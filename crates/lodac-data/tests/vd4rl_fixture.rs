@@ -1,5 +1,6 @@
 //! Loads the checked-in V-D4RL-layout fixture written by numpy (`tests/fixtures/make_vd4rl_fixture.py`)
 //! and checks every value against the formulas in that script.
+#![allow(clippy::needless_range_loop)] // indices are the row numbers the assertions talk about
 
 use std::path::PathBuf;
 
