@@ -1,8 +1,10 @@
 //! Environments for lodac (DESIGN.md section 4): the built-in pure-Rust pixel tasks, the wrappers, the
 //! registry, a vectorised runner and frame rendering.
 //!
-//! - Tasks: [`point_mass_risky`] (the default, embedded task: risky shortcut vs safe detour) and
-//!   [`cartpole_swingup`] (DMC's dynamics and reward). Both implement [`lodac_core::Env`].
+//! - Tasks: [`point_mass_risky`] (the default, embedded task: risky shortcut vs safe detour),
+//!   [`cartpole_swingup`] (DMC's dynamics and reward), and with the `mujoco` feature `walker_walk` (DMC's
+//!   walker on MuJoCo 3.17.0; `cargo xtask setup-mujoco` installs the library). All implement
+//!   [`lodac_core::Env`].
 //! - Wrappers ([`wrappers`]): action repeat (rewards summed), time limit (truncation), and the stochastic
 //!   reward of the paper's App. B, `r - lambda * 1{r > r_bar} * B(p0)`.
 //! - [`make`]`(name, &EnvConfig)` builds a task with its wrappers; [`tasks`] lists the names with one-line
@@ -21,6 +23,8 @@ pub mod render;
 pub mod rng;
 pub mod runner;
 pub mod tolerance;
+#[cfg(feature = "mujoco")]
+pub mod walker_walk;
 pub mod wrappers;
 
 pub use config::{EnvConfig, StochasticRewardConfig};
@@ -47,7 +51,11 @@ pub use wrappers::{
 mod tests {
     use super::*;
 
+    /// The tasks of this build: the shared Env-contract tests below run on each.
+    #[cfg(not(feature = "mujoco"))]
     const BUILT_IN: [&str; 2] = ["point_mass_risky", "cartpole_swingup"];
+    #[cfg(feature = "mujoco")]
+    const BUILT_IN: [&str; 3] = ["point_mass_risky", "cartpole_swingup", "walker_walk"];
 
     fn rollout(task: &str, seed: u64) -> (Vec<Vec<u8>>, Vec<f32>, Vec<Vec<f64>>) {
         let config = EnvConfig {

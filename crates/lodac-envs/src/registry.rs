@@ -30,8 +30,12 @@ pub struct TaskInfo {
     pub details: &'static str,
 }
 
-/// The name of the MuJoCo walker, registered so that asking for it explains how to get it.
+/// The name of the MuJoCo walker, registered in every build so that asking for it without the `mujoco`
+/// feature explains how to get it.
 pub const WALKER_WALK: &str = "walker_walk";
+
+/// DMC's walker episode: 25 s at a control timestep of 0.025 s.
+const WALKER_EPISODE_STEPS: u32 = 1000;
 
 const TASKS: &[TaskInfo] = &[
     TaskInfo {
@@ -66,15 +70,25 @@ const TASKS: &[TaskInfo] = &[
     },
     TaskInfo {
         name: WALKER_WALK,
-        description: "DMC walker walk (needs the `mujoco` feature; run `cargo xtask setup-mujoco`)",
-        default_episode_steps: 1000,
+        description: if cfg!(feature = "mujoco") {
+            "DMC walker walk on MuJoCo 3.17.0: DMC's model, reward and random initial state; tiny-skia tracking view"
+        } else {
+            "DMC walker walk (needs the `mujoco` feature; run `cargo xtask setup-mujoco`)"
+        },
+        default_episode_steps: WALKER_EPISODE_STEPS,
         default_action_repeat: 2,
         default_r_bar: 0.5,
         action_dim: 6,
         state_dim: 24,
-        available: false,
-        details: "The DMC walker in MuJoCo: stand height 1.2, move speed 1, 1000 env steps with action repeat 2. \
-                  Not part of this build.",
+        available: cfg!(feature = "mujoco"),
+        details: "The DMC planar walker (dm_control suite/walker.xml) in MuJoCo 3.17.0: timestep 0.0025, 10 \
+                  physics steps per env step (0.025 s), 1000 env steps, action repeat 2 (500 agent steps). \
+                  Reward stand * (5 move + 1) / 6 with stand = (3 tolerance(height, 1.2, margin 0.6) + \
+                  (1 + upright) / 2) / 4 and move = tolerance(speed, 1, margin 0.5, linear). Initial state: \
+                  rooty uniform in [-pi, pi], leg joints uniform in their limits. State: 14 body orientations, \
+                  torso height, 9 joint velocities. Physics state: qpos, qvel, qacc_warmstart (27). Pixels: \
+                  camera 0 (side, trackcom) drawn in pure Rust. Build with `--features mujoco` after \
+                  `cargo xtask setup-mujoco`.",
     },
 ];
 
@@ -171,6 +185,8 @@ pub fn make_task(name: &str, image_size: u32) -> Result<Box<dyn Env>, EnvError> 
     match t.name {
         point_mass_risky::NAME => Ok(Box::new(point_mass_risky::PointMassRisky::new(image_size))),
         cartpole_swingup::NAME => Ok(Box::new(cartpole_swingup::CartpoleSwingup::new(image_size))),
+        #[cfg(feature = "mujoco")]
+        WALKER_WALK => Ok(Box::new(crate::walker_walk::WalkerWalk::new(image_size)?)),
         _ => Err(EnvError::Unavailable {
             task: name.to_string(),
             reason: "it needs MuJoCo: run `cargo xtask setup-mujoco`, then build with `--features mujoco`".into(),
@@ -216,6 +232,7 @@ mod tests {
         assert!(msg.contains("point_mass_risky"), "{msg}");
     }
 
+    #[cfg(not(feature = "mujoco"))]
     #[test]
     fn walker_names_the_setup_command() {
         let err = make(WALKER_WALK, &EnvConfig::default())
@@ -225,6 +242,25 @@ mod tests {
             err.to_string().contains("cargo xtask setup-mujoco"),
             "{err}"
         );
+        assert!(err.to_string().contains("--features mujoco"), "{err}");
+        assert!(!task_info(WALKER_WALK).expect("registered").available);
+    }
+
+    #[cfg(feature = "mujoco")]
+    #[test]
+    fn walker_is_available_with_the_feature() {
+        let r = resolve(WALKER_WALK, &EnvConfig::default()).expect("resolve");
+        assert_eq!(
+            (r.action_repeat, r.episode_steps, r.agent_steps),
+            (2, 1000, 500)
+        );
+        assert_eq!(
+            WALKER_EPISODE_STEPS,
+            crate::walker_walk::DEFAULT_EPISODE_STEPS
+        );
+        let env = make(WALKER_WALK, &EnvConfig::default()).expect("make");
+        assert_eq!(env.action_spec().dim, 6);
+        assert!(task_info(WALKER_WALK).expect("registered").available);
     }
 
     #[test]

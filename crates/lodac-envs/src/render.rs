@@ -52,6 +52,20 @@ impl Canvas {
         }
     }
 
+    /// A canvas whose pixel `(x, y)` (column, row from the top) is `color(x, y)`: for backgrounds computed
+    /// per pixel (e.g. a ray-cast floor). Sizes are clamped as in [`Canvas::new`].
+    pub fn from_fn(width: u32, height: u32, mut color: impl FnMut(u32, u32) -> Rgb) -> Self {
+        let mut canvas = Self::new(width, height, [0, 0, 0]);
+        let w = canvas.width;
+        if let Some(p) = canvas.pixmap.as_mut() {
+            for (i, px) in p.data_mut().chunks_exact_mut(4).enumerate() {
+                let c = color(i as u32 % w, i as u32 / w);
+                px.copy_from_slice(&[c[0], c[1], c[2], 255]);
+            }
+        }
+        canvas
+    }
+
     /// Width in pixels.
     pub fn width(&self) -> u32 {
         self.width
@@ -197,5 +211,14 @@ mod tests {
         assert_eq!(at(1, 1), &[255, 0, 0]);
         assert_eq!(at(12, 12), &[0, 255, 0]);
         assert_eq!(at(8, 1), &[10, 20, 30]);
+    }
+
+    #[test]
+    fn from_fn_places_pixels_row_major() {
+        let c = Canvas::from_fn(3, 2, |x, y| [x as u8, y as u8, 7]);
+        assert_eq!(
+            c.to_rgb(),
+            vec![0, 0, 7, 1, 0, 7, 2, 0, 7, 0, 1, 7, 1, 1, 7, 2, 1, 7]
+        );
     }
 }
