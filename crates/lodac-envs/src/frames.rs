@@ -28,6 +28,8 @@ pub fn scripted_policy(task: &str) -> Option<fn(&Observation) -> Vec<f32>> {
     match task {
         point_mass_risky::NAME => Some(point_mass_risky::detour_policy),
         cartpole_swingup::NAME => Some(cartpole_swingup::swingup_policy),
+        #[cfg(feature = "mujoco")]
+        crate::walker_walk::NAME => Some(crate::walker_walk::stand_policy),
         _ => None,
     }
 }
@@ -225,5 +227,24 @@ mod tests {
         )
         .expect("random");
         assert_eq!(frames.rewards.len(), 5);
+    }
+
+    /// What `lodac env render walker_walk` does.
+    #[cfg(feature = "mujoco")]
+    #[test]
+    fn renders_walker_frames() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        for policy in [FramePolicy::Scripted, FramePolicy::Random] {
+            let frames =
+                render_frames("walker_walk", &EnvConfig::default(), 12, 5, policy).expect("render");
+            assert_eq!(frames.frames.len(), 13);
+            assert_eq!(frames.rewards.len(), 12);
+            assert!(frames.rewards.iter().all(|r| (0.0..=2.0).contains(r)));
+            // The walker moves: not all frames are the same.
+            assert!(frames.frames.windows(2).any(|w| w[0] != w[1]));
+            let written = write_frames(&frames, dir.path()).expect("write");
+            assert_eq!(written.frames.len(), 13);
+            assert!(written.contact_sheet.is_file());
+        }
     }
 }

@@ -36,7 +36,8 @@ pub use lodac_core::env::{
     ActionSpec, Env, EnvError, Observation, ObservationSpec, Step, StepInfo,
 };
 pub use registry::{
-    Resolved, TaskInfo, info, make, make_from_config, make_task, names, resolve, task_info, tasks,
+    Resolved, TaskInfo, info, make, make_from_config, make_task, mujoco_layout, names, resolve,
+    task_info, tasks,
 };
 pub use runner::{
     EpisodeResult, RunOptions, Trajectory, episode_seeds, random_policy, run_episode, run_episodes,

@@ -92,6 +92,14 @@ const TASKS: &[TaskInfo] = &[
     },
 ];
 
+/// For MuJoCo tasks, `(nq, nv)`: their [`Env::physics_state`] is `qpos` (nq), `qvel` (nv) and the solver warm
+/// start `qacc_warmstart` (nv), so that a dm_control state (`qpos`, `qvel`) maps to
+/// `qpos ++ qvel ++ zeros(nv)` (the warm start after `mj_resetData`). `None` for the built-in tasks.
+/// Known in every build, like the registry entries.
+pub fn mujoco_layout(name: &str) -> Option<(usize, usize)> {
+    (name == WALKER_WALK).then_some((9, 9))
+}
+
 /// Every registered task, in a stable order.
 pub fn tasks() -> &'static [TaskInfo] {
     TASKS

@@ -28,7 +28,7 @@
 //!   [`WalkerWalk::set_qpos_qvel`] restores a DMC state (warm start 0, as after DMC's reset).
 //! - **Pixels** ([`Env::render`]): a pure-Rust view from camera 0 (`side`, tracking the centre of mass, as DMC
 //!   renders walker), with MuJoCo's camera position and orientation and `fovy`: the floor and sky are ray-cast
-//!   per pixel (plane `z = 0`, `|y| <= 0.8`, checker of 0.5 m squares in DMC's grid colours; a vertical sky
+//!   per pixel (plane `z = 0`, `|y| <= 0.8`, checker of 1 m squares in DMC's grid colours; a vertical sky
 //!   gradient), the capsules are projected through the pinhole camera and drawn with tiny-skia far to near.
 //!   No lighting, shadows or reflection, so DMC's images and these differ in shading only (see
 //!   docs/environments.md for the measured difference).
@@ -81,9 +81,10 @@ const BODY_NEAR: Rgb = [194, 139, 84];
 const BODY_FAR: Rgb = [168, 120, 73];
 /// Half width of DMC's floor plane across the walking direction (`size="250 .8 .2"`).
 const FLOOR_HALF_WIDTH: f64 = 0.8;
-/// Side of one checker square: DMC's 2x2 checker texture repeats once per metre (`texrepeat="1 1"`,
-/// `texuniform="true"`).
-const CHECKER: f64 = 0.5;
+/// Side of one checker square (m), and its phase (a dark square at `[0, 1) x [0, 1)`): DMC's 2x2 checker
+/// texture with `texrepeat="1 1"`, `texuniform="true"` comes out as 1 m squares in MuJoCo's render (measured
+/// on DMC's frames: 1 m squares give half the pixel difference of 0.5 m ones, the other phase twice).
+const CHECKER: f64 = 1.0;
 
 /// The compiled model, shared by every walker (MuJoCo models are read-only during simulation).
 fn model() -> Result<Arc<MjModel>, EnvError> {
@@ -449,6 +450,37 @@ impl Env for WalkerWalk {
     }
 }
 
+/// Proportional gain of [`stand_policy`] (per radian; an action of 1 is a torque of one gear).
+pub const STAND_KP: f32 = 3.0;
+/// Derivative gain of [`stand_policy`] (per rad/s).
+pub const STAND_KD: f32 = 0.15;
+
+/// A scripted policy for frames and smoke tests: a PD controller holding every leg joint at 0 (legs
+/// straight, the standing pose of `qpos0`). It reads the joint angles from the state vector's orientations
+/// (body angle `atan2(xz, xx)`; the leg joints turn about `-y`, so joint angle = parent angle - child
+/// angle) and the joint velocities from its `qvel` part. It does not balance: the walker ends up lying down
+/// with straight legs, or upright if it started so.
+pub fn stand_policy(obs: &Observation) -> Vec<f32> {
+    if obs.state.len() < STATE_DIM {
+        return vec![0.0; NU];
+    }
+    let angle = |b: usize| obs.state[2 * b + 1].atan2(obs.state[2 * b]);
+    let wrap = |a: f32| {
+        (a + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI
+    };
+    // (body, parent) of each actuated joint, in actuator order: right hip, knee, ankle, left hip, knee, ankle.
+    let chain = [(1, 0), (2, 1), (3, 2), (4, 0), (5, 4), (6, 5)];
+    chain
+        .iter()
+        .enumerate()
+        .map(|(i, &(body, parent))| {
+            let q = wrap(angle(parent) - angle(body));
+            let qdot = obs.state[15 + 3 + i];
+            (-STAND_KP * q - STAND_KD * qdot).clamp(-1.0, 1.0)
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -550,6 +582,28 @@ mod tests {
         let lo = rooty.iter().copied().fold(f64::INFINITY, f64::min);
         let hi = rooty.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         assert!(lo < -2.8 && hi > 2.8, "{lo} {hi}");
+    }
+
+    #[test]
+    fn stand_policy_reads_joint_angles_from_the_state() {
+        let mut w = walker();
+        // Right knee bent by -60 degrees, left hip by +30: the policy pushes both back towards 0.
+        let mut qpos = [0.0; NQ];
+        qpos[4] = -60f64.to_radians();
+        qpos[6] = 30f64.to_radians();
+        w.set_qpos_qvel(&qpos, &[0.0; NQ]).expect("state");
+        let a = stand_policy(&w.observation());
+        let want = [
+            0.0,
+            (STAND_KP * 60f32.to_radians()).min(1.0),
+            0.0,
+            -(STAND_KP * 30f32.to_radians()).min(1.0),
+            0.0,
+            0.0,
+        ];
+        for (got, want) in a.iter().zip(want) {
+            assert!((got - want).abs() < 1e-4, "{a:?}");
+        }
     }
 
     #[test]
