@@ -52,11 +52,16 @@
 //! ```
 
 pub mod checkpoint;
+pub mod conv;
 pub mod device;
+pub mod gaussian;
+pub mod gru;
 pub mod mlp;
 pub mod ops;
 pub mod optim;
 pub mod polyak;
+pub mod rssm;
+pub mod world_model;
 
 /// The tensor library, re-exported so that other crates can `#[derive(Module)]` without naming it in
 /// their own `Cargo.toml` (write `use lodac_nn::burn;` next to the derive).
@@ -69,8 +74,15 @@ pub use checkpoint::{
     CHECKPOINT_FORMAT_VERSION, CheckpointError, CheckpointMeta, CheckpointReader, CheckpointWriter,
     HostTensor, load_module_from, module_tensors,
 };
+pub use conv::{
+    ConvDecoder, ConvDecoderConfig, ConvEncoder, ConvEncoderConfig, images_to_tensor, tensor_to_images,
+};
 pub use device::{BackendKind, BackendUnavailable, default_device, init_params, seed};
+pub use gaussian::{gaussian_kl, gaussian_log_prob, unit_gaussian_log_prob};
+pub use gru::{GruCell, GruCellConfig};
 pub use mlp::{Activation, Mlp, MlpConfig};
 pub use ops::logsumexp;
 pub use optim::{Adam, AdamConfig, GradNorm, GradientsParams, clip_grad_norm, global_grad_norm};
 pub use polyak::{polyak_update, target_network};
+pub use rssm::{EnsembleHeads, LatentSeq, Rssm, RssmConfig};
+pub use world_model::{WorldModel, WorldModelNetConfig};
