@@ -28,6 +28,9 @@ pub enum Command {
     /// Show, explain and document the configuration.
     #[command(subcommand)]
     Config(ConfigCommand),
+    /// Inspect and validate offline datasets.
+    #[command(subcommand)]
+    Dataset(crate::cmd::dataset::DatasetCommand),
     /// List, describe and render the environments.
     #[command(subcommand)]
     Env(crate::cmd::env::EnvCommand),

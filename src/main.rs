@@ -17,6 +17,7 @@ fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Config(command) => cmd::config::run(command),
         Command::Env(command) => cmd::env::run(command),
+        Command::Dataset(command) => cmd::dataset::run(command),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -168,3 +168,38 @@ fn env_list_info_and_render_work() {
         assert!(dir.join("frame_0012.png").is_file());
     }
 }
+
+#[test]
+fn dataset_inspect_and_validate_on_a_vd4rl_folder() {
+    let fixture =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("crates/lodac-data/tests/fixtures/vd4rl_64px");
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let out_dir = tmp.path().join("inspect");
+    let out = lodac(&[
+        "dataset",
+        "inspect",
+        fixture.to_str().expect("utf8"),
+        "--out",
+        out_dir.to_str().expect("utf8"),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stdout(&out).contains("episodes 2"), "{}", stdout(&out));
+    for png in ["reward_histogram.png", "return_histogram.png", "frames.png"] {
+        assert!(out_dir.join(png).is_file(), "{png} missing");
+    }
+    let out = lodac(&["dataset", "validate", fixture.to_str().expect("utf8")]);
+    assert!(out.status.success(), "{}", stderr(&out));
+
+    // A truncated episode file makes validate fail naming the file.
+    let broken = tmp.path().join("broken");
+    std::fs::create_dir_all(&broken).expect("mkdir");
+    for entry in std::fs::read_dir(&fixture).expect("ls") {
+        let path = entry.expect("entry").path();
+        let bytes = std::fs::read(&path).expect("read");
+        let name = path.file_name().expect("name");
+        std::fs::write(broken.join(name), &bytes[..bytes.len() / 2]).expect("write");
+    }
+    let out = lodac(&["dataset", "validate", broken.to_str().expect("utf8")]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains(".npz"), "{}", stderr(&out));
+}

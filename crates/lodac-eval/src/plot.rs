@@ -1,0 +1,189 @@
+//! PNG charts drawn with plotters into memory, then written atomically.
+//!
+//! Text needs a system font through fontconfig (plotters' `ttf` feature; DejaVu is on the project's
+//! machines). Charts are rendered into an RGB buffer first so that a failure never leaves a partial PNG.
+
+use std::path::{Path, PathBuf};
+
+use plotters::prelude::*;
+
+/// Errors of drawing or writing a chart; each names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum PlotError {
+    /// Nothing to draw.
+    #[error("{path}: {what}")]
+    Empty {
+        /// The chart file.
+        path: PathBuf,
+        /// What is missing.
+        what: String,
+    },
+    /// plotters failed (e.g. no usable font).
+    #[error("drawing {path}: {message}")]
+    Draw {
+        /// The chart file.
+        path: PathBuf,
+        /// The drawing backend's message.
+        message: String,
+    },
+    /// Encoding or writing failed.
+    #[error("writing {path}: {message}")]
+    Write {
+        /// The chart file.
+        path: PathBuf,
+        /// The cause.
+        message: String,
+    },
+}
+
+/// Size of every chart, in pixels.
+pub const CHART_SIZE: (u32, u32) = (720, 420);
+
+/// A vertical marker line on a chart, e.g. the mean or the CVaR of the plotted values.
+#[derive(Clone, Debug)]
+pub struct Marker {
+    /// Legend label.
+    pub label: String,
+    /// Position on the x axis.
+    pub x: f64,
+}
+
+/// Draw a histogram given its `edges` (`counts.len() + 1` increasing values) and `counts`, with vertical
+/// `markers`, and write it as a PNG at `path`.
+pub fn histogram_png(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    edges: &[f64],
+    counts: &[u64],
+    markers: &[Marker],
+) -> Result<(), PlotError> {
+    if counts.is_empty() || edges.len() != counts.len() + 1 {
+        return Err(PlotError::Empty {
+            path: path.to_path_buf(),
+            what: format!(
+                "a histogram needs n counts and n + 1 edges, got {} and {}",
+                counts.len(),
+                edges.len()
+            ),
+        });
+    }
+    let (w, h) = CHART_SIZE;
+    let mut rgb = vec![0u8; (w * h * 3) as usize];
+    let draw = |message: String| PlotError::Draw {
+        path: path.to_path_buf(),
+        message,
+    };
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| draw(e.to_string()))?;
+        let (mut lo, mut hi) = (edges[0], edges[edges.len() - 1]);
+        for m in markers {
+            lo = lo.min(m.x);
+            hi = hi.max(m.x);
+        }
+        if hi <= lo {
+            hi = lo + 1.0;
+        }
+        let pad = 0.02 * (hi - lo);
+        let top = counts.iter().copied().max().unwrap_or(1).max(1) as f64 * 1.1;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 22))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(56)
+            .build_cartesian_2d((lo - pad)..(hi + pad), 0.0..top)
+            .map_err(|e| draw(e.to_string()))?;
+        chart
+            .configure_mesh()
+            .x_desc(x_label)
+            .y_desc("count")
+            .disable_x_mesh()
+            .draw()
+            .map_err(|e| draw(e.to_string()))?;
+        chart
+            .draw_series(counts.iter().enumerate().map(|(i, &c)| {
+                Rectangle::new(
+                    [(edges[i], 0.0), (edges[i + 1], c as f64)],
+                    BLUE.mix(0.55).filled(),
+                )
+            }))
+            .map_err(|e| draw(e.to_string()))?;
+        let palette = [RED, GREEN, MAGENTA, BLACK];
+        for (i, m) in markers.iter().enumerate() {
+            let color = palette[i % palette.len()];
+            chart
+                .draw_series(LineSeries::new(
+                    [(m.x, 0.0), (m.x, top)],
+                    color.stroke_width(2),
+                ))
+                .map_err(|e| draw(e.to_string()))?
+                .label(format!("{} = {:.3}", m.label, m.x))
+                .legend(move |(x, y)| {
+                    PathElement::new([(x, y), (x + 18, y)], color.stroke_width(2))
+                });
+        }
+        if !markers.is_empty() {
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .draw()
+                .map_err(|e| draw(e.to_string()))?;
+        }
+        root.present().map_err(|e| draw(e.to_string()))?;
+    }
+    write_png(path, w, h, &rgb)
+}
+
+/// Encode an RGB buffer as PNG and write it atomically.
+pub fn write_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<(), PlotError> {
+    let write = |message: String| PlotError::Write {
+        path: path.to_path_buf(),
+        message,
+    };
+    let mut bytes = Vec::new();
+    image::codecs::png::PngEncoder::new(&mut bytes)
+        .write_image(rgb, width, height, image::ExtendedColorType::Rgb8)
+        .map_err(|e| write(e.to_string()))?;
+    lodac_core::fs::atomic_write(path, bytes).map_err(|e| write(e.to_string()))
+}
+
+use image::ImageEncoder as _;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn draws_a_histogram_png() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("h.png");
+        let edges = [0.0, 1.0, 2.0, 3.0];
+        let markers = [
+            Marker {
+                label: "mean".into(),
+                x: 1.5,
+            },
+            Marker {
+                label: "CVaR_0.7".into(),
+                x: 0.8,
+            },
+        ];
+        histogram_png(&path, "returns", "return", &edges, &[3, 5, 1], &markers).expect("draw");
+        let img = image::open(&path).expect("a PNG").to_rgb8();
+        assert_eq!(img.dimensions(), CHART_SIZE);
+        // Bars are drawn: some pixels are the bar colour (blue mixed with white), not all white.
+        assert!(
+            img.pixels().any(|p| p.0[2] > 200 && p.0[0] < 180),
+            "no bars drawn"
+        );
+    }
+
+    #[test]
+    fn bad_shapes_are_errors_naming_the_file() {
+        let err = histogram_png(Path::new("x.png"), "t", "x", &[0.0, 1.0], &[1, 2], &[])
+            .expect_err("shape");
+        assert!(err.to_string().contains("x.png"), "{err}");
+    }
+}
