@@ -21,13 +21,17 @@
 //!   the reset seed, so pixels depend on positions only.
 //!
 //! # Why these numbers
-//! The penalty is rare and large, so that the risky shortcut wins on average but loses in the lower tail.
+//! The penalty is rare and large, so that the risky shortcut wins on average but loses in the lower tail:
+//! about a quarter of the straight episodes are hit, each by at least 15, which is what CVaR_0.7 (the
+//! worst 30%) sees. (A first version with a penalty of 6 at probability 0.05 had the same mean cost but a
+//! CVaR gap of only 2.7; the rarer, larger penalty makes the gap 5.9 while the mean still favours the
+//! shortcut by 2.8.)
 //! Measured with the two scripted policies of this module over 1000 episodes each (reset seeds
 //! `SeedTree::new(0).child("env").index(i)`, test `scripted_policies_order_mean_and_cvar`):
 //!
 //! | policy                  | mean return | CVaR_0.7 (mean of worst 30%) | penalties per episode |
 //! |-------------------------|-------------|------------------------------|-----------------------|
-//! | [`straight_policy`]     | 81.81       | 76.08                        | 0.68 (about 13.6 steps in the region) |
+//! | [`straight_policy`]     | 82.01       | 72.85                        | 0.26 (about 13 steps in the region) |
 //! | [`detour_policy`]       | 79.22       | 78.77                        | 0                     |
 //!
 //! so `mean_straight > mean_detour` and `CVaR_straight < CVaR_detour`: a risk-neutral agent should learn
@@ -66,9 +70,9 @@ pub const RISK_CENTER: [f64; 2] = [0.0, 0.0];
 /// Radius of the risky region.
 pub const RISK_RADIUS: f64 = 0.35;
 /// Probability of the penalty per step spent inside the risky region.
-pub const RISK_PROB: f64 = 0.05;
+pub const RISK_PROB: f64 = 0.02;
 /// Size of the penalty.
-pub const RISK_PENALTY: f64 = 6.0;
+pub const RISK_PENALTY: f64 = 15.0;
 /// Distance scale of the dense reward: `r = 1 - min(dist / REWARD_DISTANCE_SCALE, 1)`.
 pub const REWARD_DISTANCE_SCALE: f64 = 2.0;
 /// Episode length in steps.

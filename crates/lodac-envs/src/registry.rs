@@ -49,8 +49,8 @@ const TASKS: &[TaskInfo] = &[
         state_dim: 4,
         available: true,
         details: "Dynamics: unit mass, force = action * 2, damping 1.5, dt 0.05, semi-implicit Euler, walls at \
-                  |x|, |y| = 1. Start (-0.7, 0) +- 0.05, goal (0.7, 0). Reward 1 - min(|p - goal| / 2, 1), minus 6 \
-                  with probability 0.05 per step inside the red disk of radius 0.35 at the origin. State \
+                  |x|, |y| = 1. Start (-0.7, 0) +- 0.05, goal (0.7, 0). Reward 1 - min(|p - goal| / 2, 1), minus 15 \
+                  with probability 0.02 per step inside the red disk of radius 0.35 at the origin. State \
                   [x, y, vx, vy]. Scripted policies: straight (risky, higher mean return) and detour (safe, \
                   higher CVaR_0.7).",
     },

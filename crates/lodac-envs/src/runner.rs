@@ -178,13 +178,6 @@ mod tests {
     use super::*;
     use crate::point_mass_risky::{detour_policy, straight_policy};
 
-    fn cvar_lower(returns: &[f64], alpha: f64) -> f64 {
-        let mut v = returns.to_vec();
-        v.sort_by(f64::total_cmp);
-        let k = ((v.len() as f64) * (1.0 - alpha)).ceil().max(1.0) as usize;
-        v[..k].iter().sum::<f64>() / k as f64
-    }
-
     fn mean(v: &[f64]) -> f64 {
         v.iter().sum::<f64>() / v.len() as f64
     }
@@ -265,7 +258,8 @@ mod tests {
         let rs: Vec<f64> = straight.iter().map(|r| r.ret).collect();
         let rd: Vec<f64> = detour.iter().map(|r| r.ret).collect();
         let (ms, md) = (mean(&rs), mean(&rd));
-        let (cs, cd) = (cvar_lower(&rs, 0.7), cvar_lower(&rd, 0.7));
+        let cvar = |r: &[f64]| lodac_core::risk::cvar(r, 0.7).expect("cvar");
+        let (cs, cd) = (cvar(&rs), cvar(&rd));
         let pen_s = straight.iter().map(|r| r.penalties as f64).sum::<f64>() / 1000.0;
         let pen_d = detour.iter().map(|r| r.penalties as f64).sum::<f64>() / 1000.0;
         println!("straight: mean {ms:.2} cvar0.7 {cs:.2} penalties/episode {pen_s:.3}");
