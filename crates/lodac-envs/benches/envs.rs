@@ -1,7 +1,8 @@
 //! Environment throughput: env steps/s (each step renders its observation) and rendered frames/s per
 //! task, single thread, and whole episodes vectorised over rayon's pool vs serially.
 //!
-//! Run with `cargo bench -p lodac-envs`.
+//! Run with `cargo bench -p lodac-envs`; `--features mujoco` adds `walker_walk` (agent steps of action repeat
+//! 2 with and without rendering, and 64x64 frames).
 
 use divan::Bencher;
 use divan::counter::ItemsCount;
@@ -95,4 +96,59 @@ fn episodes_serial(bencher: Bencher, task: &str) {
             )
             .expect("run")
         });
+}
+
+/// `walker_walk` (feature `mujoco`): physics-only agent steps (2 control steps of 10 `mj_step`s each),
+/// agent steps with the observation (the registry's env: action repeat 2, rendering after each control
+/// step), and 64x64 renders.
+#[cfg(feature = "mujoco")]
+mod walker {
+    use super::*;
+    use lodac_envs::Env;
+    use lodac_envs::walker_walk::WalkerWalk;
+
+    const ACTION: [f32; 6] = [0.3, -0.5, 0.2, -0.4, 0.6, -0.1];
+
+    /// One agent step (action repeat 2), physics only, single thread.
+    #[divan::bench]
+    fn agent_step_physics(bencher: Bencher) {
+        let mut env = WalkerWalk::new(64).expect("walker");
+        env.reset(0).expect("reset");
+        let mut n = 0u32;
+        bencher.counter(ItemsCount::new(1usize)).bench_local(|| {
+            n += 1;
+            // A fresh episode now and then, so the walker does not settle into a cheap resting state.
+            if n.is_multiple_of(500) {
+                env.reset(u64::from(n)).expect("reset");
+            }
+            env.step_physics(&ACTION).expect("step") + env.step_physics(&ACTION).expect("step")
+        });
+    }
+
+    /// One agent step with the 64x64 observation, through the registry's wrappers, single thread.
+    #[divan::bench]
+    fn agent_step_rendered(bencher: Bencher) {
+        let mut env = make("walker_walk", &EnvConfig::default()).expect("make");
+        env.reset(0).expect("reset");
+        bencher.counter(ItemsCount::new(1usize)).bench_local(|| {
+            let step = env.step(&ACTION).expect("step");
+            if step.done() {
+                env.reset(1).expect("reset");
+            }
+            step.reward
+        });
+    }
+
+    /// One 64x64 frame of the current state.
+    #[divan::bench]
+    fn render_64(bencher: Bencher) {
+        let mut env = WalkerWalk::new(64).expect("walker");
+        env.reset(0).expect("reset");
+        for _ in 0..20 {
+            env.step_physics(&ACTION).expect("step");
+        }
+        bencher
+            .counter(ItemsCount::new(1usize))
+            .bench_local(|| env.render());
+    }
 }

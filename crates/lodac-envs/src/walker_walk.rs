@@ -6,10 +6,10 @@
 //!   hip, knee and ankle hinges; 6 motors with gears 100 / 50 / 20; timestep [`PHYSICS_TIMESTEP`] = 0.0025 s,
 //!   Euler integrator.
 //! - **Control step** ([`Env::step`]): `ctrl = a` (MuJoCo clamps to `ctrlrange = [-1, 1]`), [`N_SUB_STEPS`]
-//!   = 10 `mj_step`s (DMC's control timestep 0.025 s), then `mj_forward` so that positions, `xmat` and the
-//!   sensor are those of the new state. dm_control's legacy step (`mj_step2`, `mj_step` x 9, `mj_step1`)
-//!   reaches the same state: `mj_step1`/`mj_forward` only recompute position- and velocity-dependent
-//!   quantities, which the next step recomputes anyway.
+//!   = 10 physics steps (DMC's control timestep 0.025 s) exactly as dm_control's legacy step does them:
+//!   `mj_step2` (the state's position/velocity stages are already up to date), `mj_step` x 9, `mj_step1`,
+//!   so that positions, `xmat` and the sensor are those of the new state. This is `10 x mj_step` followed
+//!   by `mj_forward` with the redundant stages left out; the parity script checks it against dm_control.
 //! - **Reward** (`PlanarWalker.get_reward` with `move_speed = 1`): `standing = tolerance(torso height,
 //!   (1.2, inf), margin 0.6)` (Gaussian, 0.1 at the margin), `upright = (1 + xmat[torso].zz) / 2`,
 //!   `stand = (3 standing + upright) / 4`, `move = tolerance(subtreelinvel[torso].x, (1, inf), margin 0.5,
@@ -162,6 +162,27 @@ impl WalkerWalk {
         self.data.qacc_warmstart_mut().fill(0.0);
         self.data.forward();
         Ok(())
+    }
+
+    /// One control step without rendering: `ctrl = a`, [`N_SUB_STEPS`] physics steps (as dm_control:
+    /// `mj_step2`, `mj_step` x 9, `mj_step1`); returns the reward (f64). [`Env::step`] is this plus the observation.
+    pub fn step_physics(&mut self, action: &[f32]) -> Result<f64, EnvError> {
+        let a = check_action(NAME, NU, action)?;
+        for (c, &ai) in self.data.ctrl_mut().iter_mut().zip(&a) {
+            *c = ai as f64;
+        }
+        // dm_control's legacy step (`Physics._step_with_up_to_date_position_velocity`): the position and
+        // velocity stages of the current state are already computed (by the previous step's `mj_step1`,
+        // or by the `mj_forward` of a reset / restore), so `mj_step2` finishes the first physics step with
+        // the new control, then `mj_step` x 9, then `mj_step1` brings positions, `xmat` and the sensor up
+        // to date for the reward and the observation. Same states as 10 x `mj_step` + `mj_forward`, less
+        // work.
+        self.data.step2();
+        for _ in 1..N_SUB_STEPS {
+            self.data.step();
+        }
+        self.data.step1();
+        Ok(self.current_reward())
     }
 
     /// Current `qpos`.
@@ -342,15 +363,7 @@ impl Env for WalkerWalk {
     }
 
     fn step(&mut self, action: &[f32]) -> Result<Step, EnvError> {
-        let a = check_action(NAME, NU, action)?;
-        for (c, &ai) in self.data.ctrl_mut().iter_mut().zip(&a) {
-            *c = ai as f64;
-        }
-        for _ in 0..N_SUB_STEPS {
-            self.data.step();
-        }
-        self.data.forward();
-        let reward = self.current_reward() as f32;
+        let reward = self.step_physics(action)? as f32;
         Ok(Step {
             obs: self.observation(),
             reward,
