@@ -6,6 +6,14 @@
 //! `format_version` (see [`CHECKPOINT_FORMAT_VERSION`]), `step`, and `config` (a JSON document, the run's
 //! config). Python reads it with `safetensors.numpy.load_file` and `safe_open(..).metadata()`.
 //!
+//! Two optional additions make a checkpoint resumable:
+//! - `param_ids` metadata (a JSON object `{tensor name: burn ParamId as a decimal string}`), written for
+//!   every module added; [`CheckpointReader::load_module_with_ids`] gives the loaded parameters these ids
+//!   back, which the optimizer state is keyed by.
+//! - byte blobs, stored as 1-D `U8` tensors: [`CheckpointWriter::add_optimizer`] stores an [`Adam`]'s
+//!   moment state this way (burn's burnpack bytes; [`CheckpointReader::load_optimizer`] restores it).
+//!   `safetensors.numpy.load_file` returns them as `uint8` arrays.
+//!
 //! Loading checks every tensor against the module it goes into: a missing tensor, an extra one under
 //! the prefix, or a shape or dtype difference is a [`CheckpointError`] naming the tensor (and both
 //! shapes), never a panic. Files are written atomically ([`lodac_core::fs::atomic_write`]), so a crash
@@ -17,7 +25,7 @@ use std::path::{Path, PathBuf};
 use burn::module::{ModuleMapper, ModuleVisitor, Param};
 use safetensors::{Dtype, SafeTensors, tensor::TensorView};
 
-use crate::{Device, Module, Tensor, TensorData};
+use crate::{Adam, Device, Module, Tensor, TensorData};
 
 /// Version of the file layout described in the [module docs](self); bumped on incompatible changes.
 pub const CHECKPOINT_FORMAT_VERSION: u32 = 1;
@@ -150,6 +158,16 @@ pub enum CheckpointError {
         /// The stored dtype.
         dtype: String,
     },
+    /// An optimizer state could not be serialised or restored.
+    #[error("checkpoint {path}: optimizer state `{name}`: {message}")]
+    Optimizer {
+        /// The file.
+        path: PathBuf,
+        /// The blob name.
+        name: String,
+        /// What went wrong.
+        message: String,
+    },
     /// Two tensors were added under the same name.
     #[error("checkpoint {path}: tensor `{name}` added twice")]
     Duplicate {
@@ -165,7 +183,10 @@ pub enum CheckpointError {
 pub struct CheckpointWriter {
     meta: CheckpointMeta,
     tensors: BTreeMap<String, HostTensor>,
+    blobs: BTreeMap<String, Vec<u8>>,
+    param_ids: BTreeMap<String, u64>,
     duplicate: Option<String>,
+    optimizer_error: Option<(String, String)>,
 }
 
 /// Visits a module's float parameters with their field paths.
@@ -197,6 +218,34 @@ fn join(prefix: &str, path: &str) -> String {
     }
 }
 
+/// Visits a module's float parameters and records their ids by field path.
+struct IdVisit {
+    path: Vec<String>,
+    ids: BTreeMap<String, u64>,
+}
+
+impl ModuleVisitor for IdVisit {
+    fn enter_module(&mut self, name: &str, _container_type: &str) {
+        self.path.push(name.to_string());
+    }
+    fn exit_module(&mut self, _name: &str, _container_type: &str) {
+        self.path.pop();
+    }
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        self.ids.insert(self.path.join("."), param.id.val());
+    }
+}
+
+/// A module's parameter ids (burn `ParamId` values) by field path.
+pub fn module_param_ids<M: Module>(module: &M) -> BTreeMap<String, u64> {
+    let mut v = IdVisit {
+        path: Vec::new(),
+        ids: BTreeMap::new(),
+    };
+    module.visit(&mut v);
+    v.ids
+}
+
 /// A module's float parameters by field path (e.g. `hidden.0.weight`), read back to the host.
 pub fn module_tensors<M: Module>(module: &M) -> BTreeMap<String, HostTensor> {
     let mut out = BTreeMap::new();
@@ -220,13 +269,43 @@ impl CheckpointWriter {
                 config,
             },
             tensors: BTreeMap::new(),
+            blobs: BTreeMap::new(),
+            param_ids: BTreeMap::new(),
             duplicate: None,
+            optimizer_error: None,
         }
     }
 
     fn insert(&mut self, name: String, t: HostTensor) {
-        if self.tensors.insert(name.clone(), t).is_some() && self.duplicate.is_none() {
+        let clash = self.blobs.contains_key(&name);
+        if (self.tensors.insert(name.clone(), t).is_some() || clash) && self.duplicate.is_none() {
             self.duplicate = Some(name);
+        }
+    }
+
+    /// Add a byte blob, stored as a 1-D `U8` tensor `name`.
+    pub fn add_bytes(&mut self, name: &str, bytes: Vec<u8>) -> &mut Self {
+        let clash = self.tensors.contains_key(name);
+        if (self.blobs.insert(name.to_string(), bytes).is_some() || clash)
+            && self.duplicate.is_none()
+        {
+            self.duplicate = Some(name.to_string());
+        }
+        self
+    }
+
+    /// Add an optimizer's moment state as blob `name` ([`Adam::state_bytes`]). Restoring it needs the
+    /// modules it steps to be added too (their parameter ids are stored with them) and loaded with
+    /// [`CheckpointReader::load_module_with_ids`]. A serialisation error is reported by
+    /// [`save`](Self::save).
+    pub fn add_optimizer(&mut self, name: &str, optimizer: &Adam) -> &mut Self {
+        match optimizer.state_bytes() {
+            Ok(bytes) => self.add_bytes(name, bytes),
+            Err(message) => {
+                self.optimizer_error
+                    .get_or_insert((name.to_string(), message));
+                self
+            }
         }
     }
 
@@ -235,6 +314,9 @@ impl CheckpointWriter {
     pub fn add_module<M: Module>(&mut self, prefix: &str, module: &M) -> &mut Self {
         for (path, t) in module_tensors(module) {
             self.insert(join(prefix, &path), t);
+        }
+        for (path, id) in module_param_ids(module) {
+            self.param_ids.insert(join(prefix, &path), id);
         }
         self
     }
@@ -260,7 +342,7 @@ impl CheckpointWriter {
             .iter()
             .map(|(name, t)| (name, t.data.iter().flat_map(|x| x.to_le_bytes()).collect()))
             .collect();
-        let views = bytes
+        let mut views = bytes
             .iter()
             .zip(self.tensors.values())
             .map(|((name, b), t)| {
@@ -269,6 +351,13 @@ impl CheckpointWriter {
                     .map_err(|e| format!("tensor `{name}`: {e}"))
             })
             .collect::<Result<Vec<_>, _>>()?;
+        for (name, b) in &self.blobs {
+            views.push(
+                TensorView::new(Dtype::U8, vec![b.len()], b)
+                    .map(|v| (name.as_str(), v))
+                    .map_err(|e| format!("blob `{name}`: {e}"))?,
+            );
+        }
         let mut meta = HashMap::new();
         meta.insert(
             "format_version".to_string(),
@@ -276,6 +365,17 @@ impl CheckpointWriter {
         );
         meta.insert("step".to_string(), self.meta.step.to_string());
         meta.insert("config".to_string(), self.meta.config.to_string());
+        if !self.param_ids.is_empty() {
+            let ids: BTreeMap<&String, String> = self
+                .param_ids
+                .iter()
+                .map(|(k, v)| (k, v.to_string()))
+                .collect();
+            meta.insert(
+                "param_ids".to_string(),
+                serde_json::to_string(&ids).map_err(|e| e.to_string())?,
+            );
+        }
         safetensors::serialize(views, Some(meta)).map_err(|e| e.to_string())
     }
 
@@ -286,6 +386,13 @@ impl CheckpointWriter {
             return Err(CheckpointError::Duplicate {
                 path: path.to_path_buf(),
                 name: name.clone(),
+            });
+        }
+        if let Some((name, message)) = &self.optimizer_error {
+            return Err(CheckpointError::Optimizer {
+                path: path.to_path_buf(),
+                name: name.clone(),
+                message: message.clone(),
             });
         }
         let bytes = self
@@ -307,6 +414,8 @@ pub struct CheckpointReader {
     path: PathBuf,
     meta: CheckpointMeta,
     tensors: BTreeMap<String, HostTensor>,
+    blobs: BTreeMap<String, Vec<u8>>,
+    param_ids: BTreeMap<String, u64>,
 }
 
 impl CheckpointReader {
@@ -355,8 +464,28 @@ impl CheckpointReader {
         let config: serde_json::Value = serde_json::from_str(get("config")?)
             .map_err(|e| meta_err(format!("config is not JSON: {e}")))?;
 
+        let param_ids: BTreeMap<String, u64> = match entries.get("param_ids") {
+            None => BTreeMap::new(),
+            Some(text) => {
+                let raw: BTreeMap<String, String> = serde_json::from_str(text)
+                    .map_err(|e| meta_err(format!("param_ids is not a JSON object: {e}")))?;
+                raw.into_iter()
+                    .map(|(k, v)| {
+                        v.parse::<u64>()
+                            .map(|id| (k.clone(), id))
+                            .map_err(|e| meta_err(format!("param_ids[{k}]: {e}")))
+                    })
+                    .collect::<Result<_, _>>()?
+            }
+        };
+
         let mut tensors = BTreeMap::new();
+        let mut blobs = BTreeMap::new();
         for (name, view) in st.iter() {
+            if view.dtype() == Dtype::U8 && view.shape().len() == 1 {
+                blobs.insert(name.to_string(), view.data().to_vec());
+                continue;
+            }
             if view.dtype() != Dtype::F32 {
                 return Err(CheckpointError::Dtype {
                     path: path.clone(),
@@ -385,7 +514,48 @@ impl CheckpointReader {
                 config,
             },
             tensors,
+            blobs,
+            param_ids,
         })
+    }
+
+    /// A byte blob written by [`CheckpointWriter::add_bytes`].
+    pub fn bytes(&self, name: &str) -> Option<&[u8]> {
+        self.blobs.get(name).map(Vec::as_slice)
+    }
+
+    /// Restore `optimizer`'s moment state from blob `name` ([`CheckpointWriter::add_optimizer`]). The
+    /// modules it steps must have been loaded with [`load_module_with_ids`](Self::load_module_with_ids).
+    pub fn load_optimizer(&self, name: &str, mut optimizer: Adam) -> Result<Adam, CheckpointError> {
+        let bytes = self.bytes(name).ok_or_else(|| CheckpointError::Missing {
+            path: self.path.clone(),
+            name: name.to_string(),
+        })?;
+        optimizer
+            .load_state(bytes)
+            .map_err(|message| CheckpointError::Optimizer {
+                path: self.path.clone(),
+                name: name.to_string(),
+                message,
+            })?;
+        Ok(optimizer)
+    }
+
+    /// Like [`load_module`](Self::load_module), and the loaded parameters get back the ids they had when
+    /// saved (from the `param_ids` metadata), so an optimizer state saved with them applies
+    /// ([`load_optimizer`](Self::load_optimizer)). A parameter without a stored id keeps its own.
+    pub fn load_module_with_ids<M: Module>(
+        &self,
+        prefix: &str,
+        module: M,
+    ) -> Result<M, CheckpointError> {
+        load_module_impl(
+            &self.path,
+            &self.tensors,
+            Some(&self.param_ids),
+            prefix,
+            module,
+        )
     }
 
     /// The file this was read from.
@@ -455,6 +625,7 @@ struct LoadMapper<'a> {
     prefix: &'a str,
     path: Vec<String>,
     used: HashSet<String>,
+    ids: Option<&'a BTreeMap<String, u64>>,
     error: Option<CheckpointError>,
 }
 
@@ -489,7 +660,10 @@ impl ModuleMapper for LoadMapper<'_> {
             self.error = Some(mismatch());
             return param;
         };
-        let id = param.id;
+        let id = self
+            .ids
+            .and_then(|ids| ids.get(&name))
+            .map_or(param.id, |&id| burn::module::ParamId::from(id));
         // `transform_for_load` moves to the parameter's device, applies its load mapper (the
         // inverse of the save mapper) and restores its require_grad setting.
         let loaded = param.transform_for_load(t, id);
@@ -508,12 +682,23 @@ pub fn load_module_from<M: Module>(
     prefix: &str,
     module: M,
 ) -> Result<M, CheckpointError> {
+    load_module_impl(file, tensors, None, prefix, module)
+}
+
+fn load_module_impl<M: Module>(
+    file: &Path,
+    tensors: &BTreeMap<String, HostTensor>,
+    ids: Option<&BTreeMap<String, u64>>,
+    prefix: &str,
+    module: M,
+) -> Result<M, CheckpointError> {
     let mut mapper = LoadMapper {
         file,
         tensors,
         prefix,
         path: Vec::new(),
         used: HashSet::new(),
+        ids,
         error: None,
     };
     let module = module.map(&mut mapper);

@@ -80,3 +80,17 @@ pub fn init_params<M: Module>(module: M) -> M {
     module.visit(&mut ForceInit);
     module
 }
+
+/// Serialises [`seeded`] sections: flex's generator is process-global.
+static SEED_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// Seed the backend generator and run `build` (e.g. construct networks) while holding a process-wide
+/// lock, so that two threads building models at once (parallel tests, two learners) cannot interleave
+/// their parameter draws. The draws of `build` are then a pure function of `seed_value` and the order of
+/// construction inside `build`. Do not call `seeded` again from inside `build` (the lock is not
+/// re-entrant).
+pub fn seeded<R>(device: &Device, seed_value: u64, build: impl FnOnce() -> R) -> R {
+    let _guard = SEED_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    seed(device, seed_value);
+    build()
+}

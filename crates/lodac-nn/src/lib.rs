@@ -10,6 +10,8 @@
 //! - [`optim`] — [`Adam`] with PyTorch's defaults (eps 1e-8, not burn's 1e-5) and *global-norm* gradient
 //!   clipping (burn clips per parameter only), one call per update.
 //! - [`polyak`] — [`polyak_update`] for target networks.
+//! - [`actor`] — [`TanhGaussianActor`] (SAC's tanh-squashed Gaussian policy) and [`TwinQ`] critics.
+//! - [`noise`] — standard normal noise drawn on the host from a seeded generator.
 //! - [`ops`] — [`logsumexp`](ops::logsumexp).
 //! - [`checkpoint`] — named modules and tensors in one safetensors file with JSON metadata, shape-checked
 //!   loading, atomic writes.
@@ -51,12 +53,14 @@
 //! # let _ = target;
 //! ```
 
+pub mod actor;
 pub mod checkpoint;
 pub mod conv;
 pub mod device;
 pub mod gaussian;
 pub mod gru;
 pub mod mlp;
+pub mod noise;
 pub mod ops;
 pub mod optim;
 pub mod polyak;
@@ -70,17 +74,20 @@ pub use burn;
 pub use burn::module::{Module, Param};
 pub use burn::tensor::{Bool, Device, Distribution, Int, Tensor, TensorData};
 
+pub use actor::{TanhGaussianActor, TanhGaussianConfig, TwinQ, TwinQConfig};
 pub use checkpoint::{
     CHECKPOINT_FORMAT_VERSION, CheckpointError, CheckpointMeta, CheckpointReader, CheckpointWriter,
-    HostTensor, load_module_from, module_tensors,
+    HostTensor, load_module_from, module_param_ids, module_tensors,
 };
 pub use conv::{
-    ConvDecoder, ConvDecoderConfig, ConvEncoder, ConvEncoderConfig, images_to_tensor, tensor_to_images,
+    ConvDecoder, ConvDecoderConfig, ConvEncoder, ConvEncoderConfig, images_to_tensor,
+    tensor_to_images,
 };
-pub use device::{BackendKind, BackendUnavailable, default_device, init_params, seed};
+pub use device::{BackendKind, BackendUnavailable, default_device, init_params, seed, seeded};
 pub use gaussian::{gaussian_kl, gaussian_log_prob, unit_gaussian_log_prob};
 pub use gru::{GruCell, GruCellConfig};
 pub use mlp::{Activation, Mlp, MlpConfig};
+pub use noise::{normal_tensor, standard_normal};
 pub use ops::logsumexp;
 pub use optim::{Adam, AdamConfig, GradNorm, GradientsParams, clip_grad_norm, global_grad_norm};
 pub use polyak::{polyak_update, target_network};

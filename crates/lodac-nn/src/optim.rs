@@ -129,6 +129,30 @@ impl Adam {
         self.config.lr = lr;
     }
 
+    /// The moment state (first and second moments and step count of every parameter stepped so far) as
+    /// bytes, in burn's burnpack format, keyed by [`ParamId`]. Restore it with
+    /// [`load_state`](Self::load_state) into an optimizer whose module has the *same parameter ids*: a
+    /// checkpoint stores them ([`CheckpointWriter::add_module`](crate::CheckpointWriter::add_module)) and
+    /// [`CheckpointReader::load_module_with_ids`](crate::CheckpointReader::load_module_with_ids) restores
+    /// them. [`CheckpointWriter::add_optimizer`](crate::CheckpointWriter::add_optimizer) does both halves.
+    pub fn state_bytes(&self) -> Result<Vec<u8>, String> {
+        self.inner
+            .into_bytes()
+            .map(|b| b.to_vec())
+            .map_err(|e| format!("serialising Adam state: {e:?}"))
+    }
+
+    /// Replace the moment state with one written by [`state_bytes`](Self::state_bytes).
+    pub fn load_state(&mut self, bytes: &[u8]) -> Result<(), String> {
+        let bytes = burn::tensor::Bytes::from_bytes_vec(bytes.to_vec());
+        self.inner = self
+            .inner
+            .clone()
+            .from_bytes(bytes)
+            .map_err(|e| format!("reading Adam state: {e:?}"))?;
+        Ok(())
+    }
+
     /// Backpropagate `loss`, clip, and update `model`'s parameters: the whole training update in one
     /// call. burn's optimizer takes the module by value and returns the updated one.
     ///

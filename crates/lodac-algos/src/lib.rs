@@ -1,0 +1,11 @@
+//! Algorithms of lodac (DESIGN.md section 2): each as pure update functions (`nets, batch, rng ->
+//! metrics`) plus a thin learner that owns the state.
+//!
+//! - [`sac`] — Soft Actor-Critic on low-dimensional states: the behaviour policies that generate the
+//!   expert / medium / expert_replay datasets ([`sac::train`] runs a whole training with evaluation,
+//!   policy checkpoints, resumable checkpoints and the recorded training episodes).
+
+pub mod sac;
+pub mod world_model;
+
+pub use sac::{SacConfig, SacLearner};

@@ -1,0 +1,28 @@
+//! Soft Actor-Critic (Haarnoja et al. 2018, "Soft Actor-Critic Algorithms and Applications", SAC v2 with
+//! automatic temperature) on low-dimensional states, as in CleanRL's `sac_continuous_action.py`.
+//!
+//! - [`config`] — [`SacConfig`], the `[sac]` section.
+//! - [`replay`] — [`ReplayBuffer`] of state transitions, saved as a raw f32 file.
+//! - [`update`] — the networks ([`SacNets`]) and the pure update functions [`update_critic`],
+//!   [`update_actor`], [`update_temperature`].
+//! - [`learner`] — [`SacLearner`]: nets, target, optimizers, the update stream; checkpoints.
+//! - [`train`] — [`train()`]: the environment loop with warm-up, evaluation, policy checkpoints, a
+//!   resumable full-state checkpoint and the recorded training episodes (see that module for the files).
+
+pub mod config;
+pub mod learner;
+pub mod replay;
+pub mod train;
+pub mod update;
+
+pub use config::SacConfig;
+pub use learner::{SacLearner, UpdateMetrics, load_policy, policy_action};
+pub use replay::{HostBatch, ReplayBuffer};
+pub use train::{
+    EpisodeFile, MetricSink, PolicyIndex, PolicyIndexEntry, ResumeState, TrainOptions,
+    TrainSummary, train,
+};
+pub use update::{
+    ActorMetrics, Batch, CriticMetrics, SacNets, Temperature, update_actor, update_critic,
+    update_temperature,
+};
