@@ -1,4 +1,5 @@
-//! Records the git commit and dirty flag of the build, for `lodac --version` and each run's `run.json`.
+//! Records the git commit and dirty flag of the build, for `lodac --version` and each run's `run.json`,
+//! and (feature `mujoco`) the rpath of the MuJoCo library.
 
 use std::process::Command;
 
@@ -31,4 +32,12 @@ fn main() {
         }
     }
     println!("cargo:rerun-if-changed=build.rs");
+    // With feature `mujoco`, let the binary find libmujoco.so in the folder that `cargo xtask setup-mujoco`
+    // fills (MUJOCO_DYNAMIC_LINK_DIR comes from .cargo/config.toml), without LD_LIBRARY_PATH.
+    println!("cargo:rerun-if-env-changed=MUJOCO_DYNAMIC_LINK_DIR");
+    if std::env::var_os("CARGO_FEATURE_MUJOCO").is_some() {
+        if let Ok(dir) = std::env::var("MUJOCO_DYNAMIC_LINK_DIR") {
+            println!("cargo:rustc-link-arg=-Wl,-rpath,{dir}");
+        }
+    }
 }
