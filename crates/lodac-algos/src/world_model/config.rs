@@ -14,13 +14,16 @@ use lodac_nn::{AdamConfig, WorldModelNetConfig};
 /// | stoch / deter / hidden | 8 / 16 / 16 | 32 / 128 / 128 | 64 / 256 / 256 |
 /// | heads K | 2 | 7 | 7 |
 /// | depth d | 4 | 16 | 32 |
-/// | batch x seq_len | 4 x 8 | 16 x 32 | 64 x 50 |
-/// | steps | 40 | 10 000 | 25 000 |
+/// | batch x seq_len | 4 x 8 | 16 x 16 | 64 x 50 |
+/// | steps | 40 | 5 000 | 25 000 |
 /// | image_every / checkpoint_every | 20 / 20 | 1 000 / 1 000 | 1 000 / 5 000 |
 ///
 /// `min_std` 0.1, `kl_scale` 1, `free_nats` 0, no `kl_balance`, `lr` 6e-4, `eps` 1e-7 and `clip` 100
-/// in all three. `cpu` was chosen from step timings on the 2-core development machine (see
-/// `benches/world_model.rs`): its step takes about 0.6 s, so 10 000 steps finish in under 2 h.
+/// in all three. `cpu` was chosen from step timings on the 2-core development machine (release,
+/// `benches/world_model.rs`): the step is dominated by the convolutions (linear in `B x T` frames; the
+/// unrolled GRU is under 2% of it). At d 16, 16 x 32 frames it took 2.66 s (PyTorch 1.1-1.2 s), far over
+/// budget for 10k steps; 16 x 16 halves the frames: 1.28 s per step
+/// (PyTorch 0.65 s on the same shapes), so 5 000 steps finish in about 1.8 h.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct WorldModelConfig {
@@ -139,8 +142,8 @@ impl WorldModelConfig {
             heads: 7,
             depth: 16,
             batch: 16,
-            seq_len: 32,
-            steps: 10_000,
+            seq_len: 16,
+            steps: 5_000,
             image_every: 1_000,
             checkpoint_every: 1_000,
             ..Self::paper()
