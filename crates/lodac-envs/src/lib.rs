@@ -44,9 +44,7 @@ pub use runner::{
     run_episodes_serial, run_episodes_with,
 };
 pub use tolerance::{Sigmoid, tolerance};
-pub use wrappers::{
-    ActionRepeat, StochasticReward, StochasticRewardParams, TimeLimit, calibrate_r_bar,
-};
+pub use wrappers::{ActionRepeat, StochasticReward, StochasticRewardParams, TimeLimit};
 
 #[cfg(test)]
 mod tests {

@@ -18,7 +18,7 @@ pub struct TaskInfo {
     /// Action repeat when the config gives none.
     pub default_action_repeat: u32,
     /// Default `r_bar` of the stochastic reward per environment step (multiplied by the action repeat),
-    /// a placeholder until a dataset calibrates it (see [`crate::calibrate_r_bar`]).
+    /// a placeholder until a dataset calibrates it (`lodac_data::calibrate_r_bar`, App. B).
     pub default_r_bar: f32,
     /// Action dimension.
     pub action_dim: usize,

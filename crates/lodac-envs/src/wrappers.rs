@@ -197,22 +197,6 @@ impl<E: Env> Env for StochasticReward<E> {
     }
 }
 
-/// The threshold for which about half of `rewards` exceed it (their median), as the paper calibrates
-/// `r_bar` per dataset (App. B). Returns `None` for an empty slice or one with a NaN.
-pub fn calibrate_r_bar(rewards: &[f32]) -> Option<f32> {
-    if rewards.is_empty() || rewards.iter().any(|r| r.is_nan()) {
-        return None;
-    }
-    let mut sorted = rewards.to_vec();
-    sorted.sort_by(f32::total_cmp);
-    let n = sorted.len();
-    Some(if n % 2 == 1 {
-        sorted[n / 2]
-    } else {
-        (sorted[n / 2 - 1] + sorted[n / 2]) / 2.0
-    })
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -369,13 +353,5 @@ mod tests {
         assert_eq!(run(1, 2), run(1, 2));
         assert_ne!(run(1, 2), run(1, 3));
         assert_ne!(run(1, 2), run(2, 2));
-    }
-
-    #[test]
-    fn calibrate_r_bar_is_the_median() {
-        assert_eq!(calibrate_r_bar(&[3.0, 1.0, 2.0]), Some(2.0));
-        assert_eq!(calibrate_r_bar(&[4.0, 1.0, 2.0, 3.0]), Some(2.5));
-        assert_eq!(calibrate_r_bar(&[]), None);
-        assert_eq!(calibrate_r_bar(&[f32::NAN]), None);
     }
 }
