@@ -4,6 +4,7 @@
 pub mod config;
 pub mod env;
 pub mod fs;
+pub mod python;
 pub mod risk;
 pub mod seed;
 pub mod stats;

@@ -9,19 +9,6 @@ use std::process::Command;
 
 use lodac_data::{Compression, DatasetKind, DatasetWriter, Manifest, Seeds};
 
-fn python() -> PathBuf {
-    if let Some(p) = std::env::var_os("LODAC_PYTHON") {
-        return PathBuf::from(p);
-    }
-    let venv = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../.venv/bin/python");
-    assert!(
-        venv.exists(),
-        "no Python with numpy: {} is missing and LODAC_PYTHON is unset; run `cargo xtask setup`",
-        venv.display()
-    );
-    venv
-}
-
 fn write_and_check(compression: Compression) {
     let (n, len, h, a, s) = (3, 9, 16, 2, 4);
     let tmp = tempfile::tempdir().expect("tempdir");
@@ -40,12 +27,13 @@ fn write_and_check(compression: Compression) {
     writer.finish(&manifest).expect("finish");
 
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/check_ours.py");
-    let out = Command::new(python())
-        .arg(&script)
-        .arg(&dest)
-        .args([n, len, h, a, s].map(|v| v.to_string()))
-        .output()
-        .expect("run python (set LODAC_PYTHON or run `cargo xtask setup`)");
+    let out =
+        Command::new(lodac_core::python::project_python("numpy").unwrap_or_else(|e| panic!("{e}")))
+            .arg(&script)
+            .arg(&dest)
+            .args([n, len, h, a, s].map(|v| v.to_string()))
+            .output()
+            .expect("run python (set LODAC_PYTHON or run `cargo xtask setup`)");
     assert!(
         out.status.success(),
         "numpy check failed:\nstdout: {}\nstderr: {}",

@@ -10,44 +10,19 @@ use std::process::Command;
 use lodac_log::Metrics;
 use serde_json::Value;
 
-/// The Python interpreter: `$LODAC_PYTHON`, else `<workspace root>/.venv/bin/python`.
-fn python() -> PathBuf {
-    if let Some(p) = std::env::var_os("LODAC_PYTHON") {
-        let p = PathBuf::from(p);
-        assert!(
-            p.exists(),
-            "LODAC_PYTHON={} does not exist; run the project setup (`cargo xtask setup`) \
-             and unset LODAC_PYTHON, or point it at a Python with `tensorboard`",
-            p.display()
-        );
-        return p;
-    }
-    let manifest = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    let root = manifest
-        .ancestors()
-        .find(|d| d.join("Cargo.toml").is_file() && d.join("crates").is_dir())
-        .expect("workspace root above CARGO_MANIFEST_DIR");
-    let venv = root.join(".venv").join("bin").join("python");
-    assert!(
-        venv.exists(),
-        "no Python for the TensorBoard readback test: {} is missing and LODAC_PYTHON is not set. \
-         Run the project setup (`cargo xtask setup`), which creates .venv with tensorboard, \
-         or set LODAC_PYTHON to a Python with the `tensorboard` package.",
-        venv.display()
-    );
-    venv
-}
-
 /// Run `read_events.py` on `path` (an event file or a folder of them) and parse its JSON.
 fn read_events(path: &std::path::Path) -> Value {
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("tests")
         .join("read_events.py");
-    let out = Command::new(python())
-        .arg(&script)
-        .arg(path)
-        .output()
-        .expect("run python");
+    let out = Command::new(
+        lodac_core::python::project_python("the `tensorboard` package")
+            .unwrap_or_else(|e| panic!("{e}")),
+    )
+    .arg(&script)
+    .arg(path)
+    .output()
+    .expect("run python");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "read_events.py failed:\n{stderr}");
     serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
