@@ -25,6 +25,9 @@ pub struct Cli {
 /// Top-level commands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Train behaviour policies (SAC on low-dimensional states) for the datasets.
+    #[command(subcommand)]
+    Behaviour(crate::cmd::behaviour::BehaviourCommand),
     /// Show, explain and document the configuration.
     #[command(subcommand)]
     Config(ConfigCommand),

@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::cli::ConfigArgs;
 
-/// The whole configuration. Sections map to TOML tables: `[run]`, `[log]`, `[env]`.
+/// The whole configuration. Sections map to TOML tables: `[run]`, `[log]`, `[env]`, `[sac]`, ...
 #[derive(Clone, Debug, Default, Serialize, Deserialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct LodacConfig {
@@ -21,6 +21,8 @@ pub struct LodacConfig {
     pub log: LogConfig,
     /// The environment: task, observation size, action repeat, episode length, stochastic reward (App. B).
     pub env: lodac_envs::EnvConfig,
+    /// Soft Actor-Critic for the behaviour policies (`lodac behaviour train`).
+    pub sac: lodac_algos::SacConfig,
 }
 
 /// Run-wide settings.

@@ -15,6 +15,7 @@ fn main() -> std::process::ExitCode {
     init_tracing(&cli);
     lodac_log::progress::set_quiet(cli.quiet);
     let result = match cli.command {
+        Command::Behaviour(command) => cmd::behaviour::run(command),
         Command::Config(command) => cmd::config::run(command),
         Command::Env(command) => cmd::env::run(command),
         Command::Dataset(command) => cmd::dataset::run(command),

@@ -1,0 +1,164 @@
+//! `lodac behaviour train`: SAC on a task's low-dimensional states, the behaviour policies of the
+//! datasets (DESIGN.md section 5). The algorithm is `lodac_algos::sac`; this command only sets up the
+//! run directory, metrics and progress around it.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::{Args, Subcommand};
+use lodac_algos::sac::{MetricSink, TrainOptions, train};
+use lodac_core::SeedTree;
+use lodac_log::run_dir::{Reuse, RunDir};
+use lodac_log::{Metrics, Progress};
+
+use crate::cli::ConfigArgs;
+use crate::config::resolve_args;
+
+/// `lodac behaviour ...`
+#[derive(Debug, Subcommand)]
+pub enum BehaviourCommand {
+    /// Train a SAC policy on the task's states; writes evaluated policy checkpoints
+    /// (checkpoints/policy-*.safetensors, checkpoints/policies.json), a resumable checkpoint and the
+    /// training episodes (episodes/) to the run directory.
+    Train(TrainArgs),
+}
+
+/// Arguments of `lodac behaviour train`.
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// Task name (see `lodac env list`); sets `env.task`.
+    #[arg(long)]
+    pub task: String,
+    /// Agent steps to train in total (a resumed run continues up to this).
+    #[arg(long)]
+    pub steps: u64,
+    /// Run directory. Default: `{run.runs_dir}/{--name}`, or `{run.runs_dir}/behaviour-{task}-seed{seed}`.
+    #[arg(long, value_name = "DIR", conflicts_with = "name")]
+    pub run_dir: Option<PathBuf>,
+    /// Name of the run directory under `run.runs_dir`.
+    #[arg(long)]
+    pub name: Option<String>,
+    /// Continue the run in the run directory from its last checkpoint.
+    #[arg(long, conflicts_with = "force")]
+    pub resume: bool,
+    /// Delete the run in the run directory and start again.
+    #[arg(long)]
+    pub force: bool,
+    /// Configuration layers (`[sac]`, `[env]`, `[run]`).
+    #[command(flatten)]
+    pub config: ConfigArgs,
+}
+
+/// Run a `behaviour` subcommand.
+pub fn run(command: BehaviourCommand) -> anyhow::Result<()> {
+    match command {
+        BehaviourCommand::Train(args) => train_command(args),
+    }
+}
+
+/// Metrics to the run's sinks, progress to the terminal.
+struct Sink {
+    metrics: Metrics,
+    progress: Progress,
+    last_eval: String,
+}
+
+impl MetricSink for Sink {
+    fn scalar(&mut self, tag: &str, step: u64, value: f64) -> anyhow::Result<()> {
+        self.metrics.scalar(tag, step, value)?;
+        if tag == "charts/episodic_return" && self.last_eval.is_empty() {
+            self.progress
+                .set_message(format!("episode return {value:.1}"));
+        }
+        Ok(())
+    }
+    fn flush(&mut self) -> anyhow::Result<()> {
+        Ok(self.metrics.flush()?)
+    }
+    fn progress(&mut self, step: u64, message: Option<&str>) {
+        self.progress.set_position(step);
+        if let Some(m) = message {
+            self.last_eval = m.to_string();
+            self.progress.set_message(m.to_string());
+        }
+    }
+}
+
+fn train_command(mut args: TrainArgs) -> anyhow::Result<()> {
+    // The task goes into the configuration (and so into config.toml), as the last layer.
+    args.config.set.push(format!("env.task={}", args.task));
+    let resolved = resolve_args(&args.config)?;
+    let config = resolved.value.clone();
+    let config_toml = resolved.to_toml();
+    let dir = match (&args.run_dir, &args.name) {
+        (Some(dir), _) => dir.clone(),
+        (None, Some(name)) => PathBuf::from(&config.run.runs_dir).join(name),
+        (None, None) => PathBuf::from(&config.run.runs_dir)
+            .join(format!("behaviour-{}-seed{}", args.task, config.run.seed)),
+    };
+    let reuse = match (args.resume, args.force) {
+        (true, _) => Reuse::Resume,
+        (_, true) => Reuse::Force,
+        _ => Reuse::Refuse,
+    };
+    let command_line = std::env::args().collect::<Vec<_>>().join(" ");
+    let run_dir = RunDir::open(
+        &dir,
+        reuse,
+        &config_toml,
+        &command_line,
+        &crate::version::build_info(),
+    )?;
+    let resume_file = run_dir.checkpoints().join("resume.safetensors");
+    let resume = run_dir.resumed() && resume_file.is_file();
+    let metrics = if run_dir.resumed() {
+        let step = if resume {
+            lodac_nn::CheckpointReader::open(&resume_file)?.meta().step
+        } else {
+            tracing::warn!(
+                "{} has no resumable checkpoint yet (interrupted before the first evaluation): starting over",
+                dir.display()
+            );
+            0
+        };
+        Metrics::resume(run_dir.path(), step)?
+    } else {
+        Metrics::create(run_dir.path())?
+    };
+    let seeds = SeedTree::new(config.run.seed);
+    let sac_seeds = seeds.child("sac");
+    let options = TrainOptions {
+        env: config.env.clone(),
+        sac: config.sac.clone(),
+        total_steps: args.steps,
+        dir: run_dir.path().to_path_buf(),
+        resume,
+        run_config: serde_json::to_value(&config)?,
+    };
+    let mut sink = Sink {
+        metrics,
+        progress: Progress::new(args.steps, format!("sac {}", args.task)),
+        last_eval: String::new(),
+    };
+    let device = lodac_nn::default_device();
+    let result = train(&options, &sac_seeds, &device, &mut sink);
+    sink.progress.finish();
+    run_dir.write_seeds(&seeds)?;
+    let summary = result.with_context(|| format!("behaviour training in {}", dir.display()))?;
+    let last = summary.index.policies.last();
+    println!(
+        "{}: {} steps ({} this run, {:.0} s), {} updates, {} episodes; final eval return {}; run directory {}",
+        args.task,
+        summary.steps,
+        summary.steps - summary.resumed_from,
+        summary.wall_secs,
+        summary.updates,
+        summary.episodes,
+        last.map_or("-".into(), |p| format!(
+            "{:.2} ± {:.2} (step {})",
+            p.eval_return_mean, p.eval_return_std, p.step
+        )),
+        dir.display()
+    );
+    Ok(())
+}
