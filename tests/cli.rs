@@ -203,3 +203,69 @@ fn dataset_inspect_and_validate_on_a_vd4rl_folder() {
     assert_eq!(out.status.code(), Some(1));
     assert!(stderr(&out).contains(".npz"), "{}", stderr(&out));
 }
+
+#[test]
+fn dataset_make_is_valid_reproducible_and_calibrated() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let make = |name: &str| {
+        let out_dir = tmp.path().join(name);
+        let out = lodac(&[
+            "dataset",
+            "make",
+            "--task",
+            "point_mass_risky",
+            "--policy",
+            "scripted",
+            "--transitions",
+            "450",
+            "--stochastic",
+            "--reference-episodes",
+            "3",
+            "--out",
+            out_dir.to_str().expect("utf8"),
+            "--set",
+            "env.image_size=32",
+        ]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        out_dir
+    };
+    let a = make("a");
+    let out = lodac(&["dataset", "validate", a.to_str().expect("utf8")]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(a.join("manifest.json")).expect("read"))
+            .expect("json");
+    assert_eq!(manifest["transitions"], 450);
+    let fraction = manifest["stochastic_reward"]["fraction_above"]
+        .as_f64()
+        .expect("fraction");
+    assert!(
+        (fraction - 0.5).abs() < 0.05,
+        "r_bar calibration: {fraction}"
+    );
+    assert!(manifest["reference_returns"]["random"].is_number());
+    // Same seed, same bytes.
+    let b = make("b");
+    for entry in std::fs::read_dir(&a).expect("ls") {
+        let name = entry.expect("entry").file_name();
+        assert_eq!(
+            std::fs::read(a.join(&name)).expect("a"),
+            std::fs::read(b.join(&name)).expect("b"),
+            "{name:?} differs between two runs with the same seed"
+        );
+    }
+    // An existing folder is never overwritten.
+    let out = lodac(&[
+        "dataset",
+        "make",
+        "--task",
+        "point_mass_risky",
+        "--policy",
+        "random",
+        "--transitions",
+        "10",
+        "--out",
+        a.to_str().expect("utf8"),
+    ]);
+    assert!(!out.status.success());
+}

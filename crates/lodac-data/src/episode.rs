@@ -128,6 +128,35 @@ impl Episode {
         self.len().saturating_sub(1)
     }
 
+    /// Keep only the first `rows` rows (at least 1); the new last row is marked `is_last`. Used to cut the
+    /// final episode of a generated dataset to an exact transition count.
+    pub fn truncate(&mut self, rows: usize) {
+        let rows = rows.max(1);
+        if rows >= self.len() {
+            return;
+        }
+        let frame = self.frame_bytes();
+        self.image.truncate(rows * frame);
+        self.action.truncate(rows * self.action_dim);
+        self.reward.truncate(rows);
+        self.discount.truncate(rows);
+        self.is_first.truncate(rows);
+        self.is_last.truncate(rows);
+        self.is_terminal.truncate(rows);
+        if let Some(state) = &mut self.state {
+            state.truncate(rows * self.state_dim);
+        }
+        if let Some(clean) = &mut self.reward_clean {
+            clean.truncate(rows);
+        }
+        if let Some(physics) = &mut self.physics {
+            physics.truncate(rows * self.physics_dim);
+        }
+        if let Some(last) = self.is_last.last_mut() {
+            *last = true;
+        }
+    }
+
     /// Bytes of one frame, `H * W * 3`.
     pub fn frame_bytes(&self) -> usize {
         self.height * self.width * CHANNELS

@@ -29,6 +29,7 @@
 mod dataset;
 mod episode;
 mod error;
+mod generate;
 mod inspect;
 mod manifest;
 mod npz;
@@ -39,6 +40,7 @@ mod writer;
 pub use dataset::Dataset;
 pub use episode::{CHANNELS, Episode};
 pub use error::DataError;
+pub use generate::{Policy, collect_episodes, mean_return};
 pub use inspect::{Histogram, Inspection, Validation, inspect, validate};
 pub use manifest::{
     DatasetKind, FORMAT_VERSION, MANIFEST_FILE, Manifest, PenaltySeed, ReferenceReturns,
