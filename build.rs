@@ -35,9 +35,9 @@ fn main() {
     // With feature `mujoco`, let the binary find libmujoco.so in the folder that `cargo xtask setup-mujoco`
     // fills (MUJOCO_DYNAMIC_LINK_DIR comes from .cargo/config.toml), without LD_LIBRARY_PATH.
     println!("cargo:rerun-if-env-changed=MUJOCO_DYNAMIC_LINK_DIR");
-    if std::env::var_os("CARGO_FEATURE_MUJOCO").is_some() {
-        if let Ok(dir) = std::env::var("MUJOCO_DYNAMIC_LINK_DIR") {
-            println!("cargo:rustc-link-arg=-Wl,-rpath,{dir}");
-        }
+    if std::env::var_os("CARGO_FEATURE_MUJOCO").is_some()
+        && let Ok(dir) = std::env::var("MUJOCO_DYNAMIC_LINK_DIR")
+    {
+        println!("cargo:rustc-link-arg=-Wl,-rpath,{dir}");
     }
 }

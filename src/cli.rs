@@ -34,6 +34,9 @@ pub enum Command {
     /// Inspect and validate offline datasets.
     #[command(subcommand)]
     Dataset(crate::cmd::dataset::DatasetCommand),
+    /// Train the latent world model on a dataset.
+    #[command(subcommand, name = "world-model")]
+    WorldModel(crate::cmd::world_model::WorldModelCommand),
     /// List, describe and render the environments.
     #[command(subcommand)]
     Env(crate::cmd::env::EnvCommand),
@@ -70,4 +73,42 @@ pub struct ConfigArgs {
     /// Override one key, e.g. --set run.seed=3 (repeatable; applied last, in order).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
+}
+
+/// Where a training command writes its run directory, and what to do if it already holds a run.
+#[derive(Debug, Clone, Default, Args)]
+pub struct RunArgs {
+    /// Run directory. Default: `{run.runs_dir}/{--name}`, or a name built from the command's inputs.
+    #[arg(long, value_name = "DIR", conflicts_with = "name")]
+    pub run_dir: Option<PathBuf>,
+    /// Name of the run directory under `run.runs_dir`.
+    #[arg(long)]
+    pub name: Option<String>,
+    /// Continue the run in the run directory from its last checkpoint (same configuration required).
+    #[arg(long, conflicts_with = "force")]
+    pub resume: bool,
+    /// Delete the run in the run directory and start again.
+    #[arg(long)]
+    pub force: bool,
+}
+
+impl RunArgs {
+    /// The run directory: `--run-dir`, else `runs_dir/--name`, else `runs_dir/default_name`.
+    pub fn dir(&self, runs_dir: &str, default_name: &str) -> PathBuf {
+        match (&self.run_dir, &self.name) {
+            (Some(dir), _) => dir.clone(),
+            (None, Some(name)) => PathBuf::from(runs_dir).join(name),
+            (None, None) => PathBuf::from(runs_dir).join(default_name),
+        }
+    }
+
+    /// What `--resume` / `--force` ask for.
+    pub fn reuse(&self) -> lodac_log::run_dir::Reuse {
+        use lodac_log::run_dir::Reuse;
+        match (self.resume, self.force) {
+            (true, _) => Reuse::Resume,
+            (_, true) => Reuse::Force,
+            _ => Reuse::Refuse,
+        }
+    }
 }

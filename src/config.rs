@@ -23,6 +23,9 @@ pub struct LodacConfig {
     pub env: lodac_envs::EnvConfig,
     /// Soft Actor-Critic for the behaviour policies (`lodac behaviour train`).
     pub sac: lodac_algos::SacConfig,
+    /// The latent world model of eq. 7 (`lodac world-model train`): CNN encoder, RSSM with K prior heads,
+    /// reward head, decoder, and its training.
+    pub world_model: lodac_algos::world_model::WorldModelConfig,
 }
 
 /// Run-wide settings.

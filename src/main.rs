@@ -19,6 +19,7 @@ fn main() -> std::process::ExitCode {
         Command::Config(command) => cmd::config::run(command),
         Command::Env(command) => cmd::env::run(command),
         Command::Dataset(command) => cmd::dataset::run(command),
+        Command::WorldModel(command) => cmd::world_model::run(command),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

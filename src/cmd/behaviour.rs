@@ -2,16 +2,14 @@
 //! datasets (DESIGN.md section 5). The algorithm is `lodac_algos::sac`; this command only sets up the
 //! run directory, metrics and progress around it.
 
-use std::path::PathBuf;
-
 use anyhow::Context;
 use clap::{Args, Subcommand};
 use lodac_algos::sac::{MetricSink, TrainOptions, train};
 use lodac_core::SeedTree;
-use lodac_log::run_dir::{Reuse, RunDir};
+use lodac_log::run_dir::RunDir;
 use lodac_log::{Metrics, Progress};
 
-use crate::cli::ConfigArgs;
+use crate::cli::{ConfigArgs, RunArgs};
 use crate::config::resolve_args;
 
 /// `lodac behaviour ...`
@@ -32,18 +30,9 @@ pub struct TrainArgs {
     /// Agent steps to train in total (a resumed run continues up to this).
     #[arg(long)]
     pub steps: u64,
-    /// Run directory. Default: `{run.runs_dir}/{--name}`, or `{run.runs_dir}/behaviour-{task}-seed{seed}`.
-    #[arg(long, value_name = "DIR", conflicts_with = "name")]
-    pub run_dir: Option<PathBuf>,
-    /// Name of the run directory under `run.runs_dir`.
-    #[arg(long)]
-    pub name: Option<String>,
-    /// Continue the run in the run directory from its last checkpoint.
-    #[arg(long, conflicts_with = "force")]
-    pub resume: bool,
-    /// Delete the run in the run directory and start again.
-    #[arg(long)]
-    pub force: bool,
+    /// Run directory options (default name `behaviour-{task}-seed{seed}`).
+    #[command(flatten)]
+    pub run: RunArgs,
     /// Configuration layers (`[sac]`, `[env]`, `[run]`).
     #[command(flatten)]
     pub config: ConfigArgs,
@@ -90,17 +79,11 @@ fn train_command(mut args: TrainArgs) -> anyhow::Result<()> {
     let resolved = resolve_args(&args.config)?;
     let config = resolved.value.clone();
     let config_toml = resolved.to_toml();
-    let dir = match (&args.run_dir, &args.name) {
-        (Some(dir), _) => dir.clone(),
-        (None, Some(name)) => PathBuf::from(&config.run.runs_dir).join(name),
-        (None, None) => PathBuf::from(&config.run.runs_dir)
-            .join(format!("behaviour-{}-seed{}", args.task, config.run.seed)),
-    };
-    let reuse = match (args.resume, args.force) {
-        (true, _) => Reuse::Resume,
-        (_, true) => Reuse::Force,
-        _ => Reuse::Refuse,
-    };
+    let dir = args.run.dir(
+        &config.run.runs_dir,
+        &format!("behaviour-{}-seed{}", args.task, config.run.seed),
+    );
+    let reuse = args.run.reuse();
     let command_line = std::env::args().collect::<Vec<_>>().join(" ");
     let run_dir = RunDir::open(
         &dir,

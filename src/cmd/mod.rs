@@ -4,3 +4,4 @@ pub mod behaviour;
 pub mod config;
 pub mod dataset;
 pub mod env;
+pub mod world_model;

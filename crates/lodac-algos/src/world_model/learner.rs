@@ -249,11 +249,13 @@ impl WorldModelLearner {
         serde_json::json!({ "world_model": self.config, "action_dim": self.action_dim })
     }
 
-    /// Write the model (tensors under `wm.`) with the config and step, atomically. The optimizer's
-    /// moments are not stored yet (resuming restarts Adam's moments).
+    /// Write the model (tensors under `wm.`, with their parameter ids) and Adam's moments (blob
+    /// `optim.wm`) with the config and step, atomically, so that [`load`](Self::load) continues training
+    /// exactly where it stopped.
     pub fn save(&self, path: impl AsRef<Path>) -> Result<(), WorldModelError> {
         let mut w = CheckpointWriter::new(self.step, self.meta_config());
-        w.add_module("wm", self.model());
+        w.add_module("wm", self.model())
+            .add_optimizer("optim.wm", &self.opt);
         w.save(path)?;
         Ok(())
     }
@@ -290,7 +292,8 @@ impl WorldModelLearner {
             }
         }
         let fresh = self.config.net(self.action_dim).init(&self.device);
-        self.model = Some(reader.load_module("wm", fresh)?);
+        self.model = Some(reader.load_module_with_ids("wm", fresh)?);
+        self.opt = reader.load_optimizer("optim.wm", self.opt.clone())?;
         self.step = reader.meta().step;
         Ok(())
     }

@@ -1,0 +1,150 @@
+//! `lodac world-model train` end to end on the debug preset: run directory, images, checkpoints, and a
+//! resumed run that equals an uninterrupted one.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn lodac(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_lodac"))
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("run lodac")
+}
+
+fn ok(out: Output) -> Output {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// The loss columns of metrics.csv (steps/s depends on the wall clock and is left out).
+fn losses(dir: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(dir.join("metrics.csv")).expect("metrics.csv");
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let keep: Vec<usize> = header
+        .iter()
+        .enumerate()
+        .filter(|(_, h)| !h.contains("steps_per_sec"))
+        .map(|(i, _)| i)
+        .collect();
+    lines
+        .map(|l| {
+            let cells: Vec<&str> = l.split(',').collect();
+            keep.iter()
+                .map(|&i| cells.get(i).copied().unwrap_or(""))
+                .collect::<Vec<_>>()
+                .join(",")
+        })
+        .collect()
+}
+
+/// The model tensors (`wm.*`) of a safetensors checkpoint, by name. The rest of the file differs
+/// between runs: its header records the parameters' ids (per process), and the optimizer blob is keyed
+/// by them.
+fn model_tensors(path: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    let bytes = std::fs::read(path).expect("checkpoint");
+    let n = u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes")) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).expect("header");
+    let data = &bytes[8 + n..];
+    header
+        .as_object()
+        .expect("object")
+        .iter()
+        .filter(|(name, _)| name.starts_with("wm."))
+        .map(|(name, info)| {
+            let range = &info["data_offsets"];
+            let (a, b) = (
+                range[0].as_u64().expect("a") as usize,
+                range[1].as_u64().expect("b") as usize,
+            );
+            (name.clone(), data[a..b].to_vec())
+        })
+        .collect()
+}
+
+#[test]
+fn trains_checkpoints_and_resumes_exactly() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let data = tmp.path().join("data");
+    ok(lodac(&[
+        "dataset",
+        "make",
+        "--task",
+        "point_mass_risky",
+        "--policy",
+        "random",
+        "--transitions",
+        "300",
+        "--reference-episodes",
+        "2",
+        "--out",
+        data.to_str().expect("utf8"),
+    ]));
+    let data = data.to_str().expect("utf8");
+    let whole = tmp.path().join("whole");
+    let whole_s = whole.to_str().expect("utf8");
+    ok(lodac(&[
+        "world-model",
+        "train",
+        "--dataset",
+        data,
+        "--preset",
+        "debug",
+        "--run-dir",
+        whole_s,
+    ]));
+    for file in [
+        "config.toml",
+        "metrics.csv",
+        "dataset.txt",
+        "checkpoints/world_model.safetensors",
+    ] {
+        assert!(whole.join(file).exists(), "{file} missing");
+    }
+    assert!(whole.join("images/open_loop_000000040.png").is_file());
+    let rows = losses(&whole);
+    assert_eq!(rows.len(), 40, "one row per update");
+
+    // Refuses to reuse the directory without --resume / --force.
+    let out = lodac(&[
+        "world-model",
+        "train",
+        "--dataset",
+        data,
+        "--preset",
+        "debug",
+        "--run-dir",
+        whole_s,
+    ]);
+    assert!(!out.status.success());
+
+    // Interrupted after 13 updates, then resumed: same losses and the same final weights.
+    let parts = tmp.path().join("parts");
+    let parts_s = parts.to_str().expect("utf8");
+    let train = [
+        "world-model",
+        "train",
+        "--dataset",
+        data,
+        "--preset",
+        "debug",
+        "--run-dir",
+        parts_s,
+    ];
+    ok(lodac(&[&train[..], &["--stop-after", "13"]].concat()));
+    assert_eq!(losses(&parts).len(), 13);
+    ok(lodac(&[&train[..], &["--resume"]].concat()));
+    assert_eq!(
+        losses(&parts),
+        rows,
+        "resumed metrics differ from the uninterrupted run"
+    );
+    let weights = |dir: &Path| model_tensors(&dir.join("checkpoints/world_model.safetensors"));
+    assert!(weights(&whole).len() > 10, "model tensors found");
+    assert!(weights(&parts) == weights(&whole), "resumed weights differ");
+}
