@@ -17,7 +17,7 @@ use crate::cli::ConfigArgs;
 pub struct LodacConfig {
     /// Run-wide settings: the master seed and where run directories go.
     pub run: RunConfig,
-    /// Which metric sinks a run writes.
+    /// Logging: the progress log interval (every run writes TensorBoard, CSV and JSONL metrics).
     pub log: LogConfig,
     /// The environment: task, observation size, action repeat, episode length, stochastic reward (App. B).
     pub env: lodac_envs::EnvConfig,
@@ -48,16 +48,11 @@ impl Default for RunConfig {
     }
 }
 
-/// Metric sinks of a run directory.
+/// Logging settings. Every run writes all three metric sinks (TensorBoard events, `metrics.csv`,
+/// `metrics.jsonl`); see `lodac_log::Metrics`.
 #[derive(Clone, Debug, Serialize, Deserialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct LogConfig {
-    /// Write TensorBoard event files (`events.out.tfevents.*`).
-    pub tensorboard: bool,
-    /// Write `metrics.csv` (one column per tag, one row per step).
-    pub csv: bool,
-    /// Write `metrics.jsonl` (one JSON object per logged scalar).
-    pub jsonl: bool,
     /// Seconds between progress log lines when stderr is not a terminal (no progress bar is drawn then).
     #[schemars(range(min = 1.0))]
     pub progress_interval_secs: f64,
@@ -66,9 +61,6 @@ pub struct LogConfig {
 impl Default for LogConfig {
     fn default() -> Self {
         Self {
-            tensorboard: true,
-            csv: true,
-            jsonl: true,
             progress_interval_secs: 30.0,
         }
     }
