@@ -1,16 +1,12 @@
 //! End to end: `lodac behaviour train` on the debug preset writes a complete run directory, refuses to
 //! reuse it silently, and `--resume` of a finished run is a no-op that keeps the results.
 
-use std::path::Path;
-use std::process::{Command, Output};
+mod common;
 
-fn lodac(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_lodac"))
-        .args(args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("run lodac")
-}
+use common::lodac;
+
+use std::path::Path;
+use std::process::Output;
 
 fn text(out: &Output) -> String {
     format!(

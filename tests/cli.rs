@@ -1,23 +1,10 @@
 //! End-to-end tests of the `lodac` binary as a user runs it.
 
+mod common;
+
+use common::{lodac, stderr, stdout};
+
 use std::path::Path;
-use std::process::{Command, Output};
-
-fn lodac(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_lodac"))
-        .args(args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("run lodac")
-}
-
-fn stdout(out: &Output) -> String {
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-fn stderr(out: &Output) -> String {
-    String::from_utf8_lossy(&out.stderr).into_owned()
-}
 
 #[test]
 fn help_lists_commands_and_explains_layers() {

@@ -1,25 +1,11 @@
 //! `lodac world-model train` end to end on the debug preset: run directory, images, checkpoints, and a
 //! resumed run that equals an uninterrupted one.
 
+mod common;
+
+use common::{lodac, ok};
+
 use std::path::Path;
-use std::process::{Command, Output};
-
-fn lodac(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_lodac"))
-        .args(args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("run lodac")
-}
-
-fn ok(out: Output) -> Output {
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
 
 /// The loss columns of metrics.csv (steps/s depends on the wall clock and is left out).
 fn losses(dir: &Path) -> Vec<String> {

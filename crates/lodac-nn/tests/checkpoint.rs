@@ -196,34 +196,6 @@ fn save_is_atomic_and_replaces() {
     ));
 }
 
-/// The Python interpreter: `$LODAC_PYTHON`, else `<workspace root>/.venv/bin/python`.
-fn python() -> PathBuf {
-    if let Some(p) = std::env::var_os("LODAC_PYTHON") {
-        let p = PathBuf::from(p);
-        assert!(
-            p.exists(),
-            "LODAC_PYTHON={} does not exist; run the project setup (`cargo xtask setup`) \
-             and unset LODAC_PYTHON, or point it at a Python with `safetensors` and `numpy`",
-            p.display()
-        );
-        return p;
-    }
-    let manifest = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    let root = manifest
-        .ancestors()
-        .find(|d| d.join("Cargo.toml").is_file() && d.join("crates").is_dir())
-        .expect("workspace root above CARGO_MANIFEST_DIR");
-    let venv = root.join(".venv").join("bin").join("python");
-    assert!(
-        venv.exists(),
-        "no Python for the safetensors readback test: {} is missing and LODAC_PYTHON is not set. \
-         Run the project setup (`cargo xtask setup`), which creates .venv with safetensors, \
-         or set LODAC_PYTHON to a Python with the `safetensors` and `numpy` packages.",
-        venv.display()
-    );
-    venv
-}
-
 #[test]
 fn python_safetensors_reads_the_checkpoint() {
     let dir = tempfile::tempdir().expect("tempdir");
@@ -254,12 +226,15 @@ fn python_safetensors_reads_the_checkpoint() {
     std::fs::write(&expected_path, expected.to_string()).expect("write expected");
 
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/read_checkpoint.py");
-    let out = Command::new(python())
-        .arg(&script)
-        .arg(&path)
-        .arg(&expected_path)
-        .output()
-        .expect("run python");
+    let out = Command::new(
+        lodac_core::python::project_python("`safetensors` and `numpy`")
+            .unwrap_or_else(|e| panic!("{e}")),
+    )
+    .arg(&script)
+    .arg(&path)
+    .arg(&expected_path)
+    .output()
+    .expect("run python");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "read_checkpoint.py failed:\n{stderr}");
     let summary: Value = serde_json::from_slice(&out.stdout).expect("JSON from read_checkpoint.py");
