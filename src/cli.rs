@@ -31,7 +31,7 @@ pub enum Command {
     /// Show, explain and document the configuration.
     #[command(subcommand)]
     Config(ConfigCommand),
-    /// Inspect and validate offline datasets.
+    /// Generate, inspect and validate offline datasets.
     #[command(subcommand)]
     Dataset(crate::cmd::dataset::DatasetCommand),
     /// Train the latent world model on a dataset.
