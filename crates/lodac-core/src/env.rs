@@ -155,6 +155,22 @@ pub struct Step {
 }
 
 impl Step {
+    /// A step of a task that does not end by itself (time limits are a wrapper's job): not terminated,
+    /// not truncated, and the task's reward is also the clean reward (`penalties` counts the task's own
+    /// random penalties in it, e.g. `point_mass_risky`'s risky region).
+    pub fn continuing(obs: Observation, reward: f32, penalties: u32) -> Self {
+        Self {
+            obs,
+            reward,
+            terminated: false,
+            truncated: false,
+            info: StepInfo {
+                reward_clean: reward,
+                penalties,
+            },
+        }
+    }
+
     /// Whether the episode is over (terminated or truncated).
     pub fn done(&self) -> bool {
         self.terminated || self.truncated

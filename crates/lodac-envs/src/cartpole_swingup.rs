@@ -40,8 +40,7 @@
 
 use lodac_core::SeedTree;
 use lodac_core::env::{
-    ActionSpec, Env, EnvError, Observation, ObservationSpec, Step, StepInfo, check_action,
-    check_state_len,
+    ActionSpec, Env, EnvError, Observation, ObservationSpec, Step, check_action, check_state_len,
 };
 
 use crate::render::{Canvas, Rgb};
@@ -208,16 +207,7 @@ impl Env for CartpoleSwingup {
         self.state = rk4(self.state, GEAR * u, self.inertia);
         let [x, th, _, thd] = self.state;
         let reward = reward(x, th, thd, u) as f32;
-        Ok(Step {
-            obs: self.observation(),
-            reward,
-            terminated: false,
-            truncated: false,
-            info: StepInfo {
-                reward_clean: reward,
-                penalties: 0,
-            },
-        })
+        Ok(Step::continuing(self.observation(), reward, 0))
     }
 
     fn action_spec(&self) -> ActionSpec {

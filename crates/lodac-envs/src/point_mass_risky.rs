@@ -39,8 +39,7 @@
 
 use lodac_core::SeedTree;
 use lodac_core::env::{
-    ActionSpec, Env, EnvError, Observation, ObservationSpec, Step, StepInfo, check_action,
-    check_state_len,
+    ActionSpec, Env, EnvError, Observation, ObservationSpec, Step, check_action, check_state_len,
 };
 use rand::RngExt;
 use rand::rngs::ChaCha8Rng;
@@ -159,16 +158,7 @@ impl Env for PointMassRisky {
             penalties = 1;
         }
         let reward = reward as f32;
-        Ok(Step {
-            obs: self.observation(),
-            reward,
-            terminated: false,
-            truncated: false,
-            info: StepInfo {
-                reward_clean: reward,
-                penalties,
-            },
-        })
+        Ok(Step::continuing(self.observation(), reward, penalties))
     }
 
     fn action_spec(&self) -> ActionSpec {

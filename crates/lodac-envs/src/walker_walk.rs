@@ -37,8 +37,7 @@ use std::sync::{Arc, OnceLock};
 
 use lodac_core::SeedTree;
 use lodac_core::env::{
-    ActionSpec, Env, EnvError, Observation, ObservationSpec, Step, StepInfo, check_action,
-    check_state_len,
+    ActionSpec, Env, EnvError, Observation, ObservationSpec, Step, check_action, check_state_len,
 };
 use mujoco_rs::prelude::{MjData, MjModel, MjtGeomBase, MjtJoint, MjtObjBase};
 use rand::RngExt;
@@ -364,16 +363,7 @@ impl Env for WalkerWalk {
 
     fn step(&mut self, action: &[f32]) -> Result<Step, EnvError> {
         let reward = self.step_physics(action)? as f32;
-        Ok(Step {
-            obs: self.observation(),
-            reward,
-            terminated: false,
-            truncated: false,
-            info: StepInfo {
-                reward_clean: reward,
-                penalties: 0,
-            },
-        })
+        Ok(Step::continuing(self.observation(), reward, 0))
     }
 
     fn action_spec(&self) -> ActionSpec {

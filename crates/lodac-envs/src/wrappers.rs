@@ -200,7 +200,6 @@ impl<E: Env> Env for StochasticReward<E> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use lodac_core::StepInfo;
 
     /// A test env whose reward at step t is `rewards[t % len]`.
     struct Scripted {
@@ -219,16 +218,7 @@ mod tests {
         fn step(&mut self, _action: &[f32]) -> Result<Step, EnvError> {
             let reward = self.rewards[self.t % self.rewards.len()];
             self.t += 1;
-            Ok(Step {
-                obs: self.observation(),
-                reward,
-                terminated: false,
-                truncated: false,
-                info: StepInfo {
-                    reward_clean: reward,
-                    penalties: 0,
-                },
-            })
+            Ok(Step::continuing(self.observation(), reward, 0))
         }
         fn action_spec(&self) -> ActionSpec {
             ActionSpec { dim: 1 }
