@@ -57,24 +57,7 @@ fn run(command: &mut Command) -> anyhow::Result<()> {
 
 /// Create or update `.venv` so that it holds exactly the pinned packages, then check they import.
 fn setup(root: &Path) -> anyhow::Result<()> {
-    let venv = root.join(".venv");
-    let python = venv.join("bin/python");
-    if !python.exists() {
-        let host = std::env::var("PYTHON").unwrap_or_else(|_| "python3".into());
-        eprintln!("creating {} with {host}", venv.display());
-        run(Command::new(&host).args(["-m", "venv"]).arg(&venv))?;
-    }
-    let requirements = root.join("python/requirements.txt");
-    run(Command::new(&python)
-        .args([
-            "-m",
-            "pip",
-            "install",
-            "--quiet",
-            "--disable-pip-version-check",
-            "-r",
-        ])
-        .arg(&requirements))?;
+    let python = venv_with(root, ".venv", &root.join("python/requirements.txt"))?;
     run(Command::new(&python).args([
         "-c",
         "import numpy, scipy, tensorboard; from tensorboard.backend.event_processing import event_accumulator",
@@ -222,7 +205,27 @@ fn setup_mujoco(root: &Path) -> anyhow::Result<()> {
 /// build of `lodac`, then scripts/parity/walker_parity.py with ARGS.
 fn parity(root: &Path, args: Vec<String>) -> anyhow::Result<()> {
     setup_mujoco(root)?;
-    let venv = root.join(".venv-parity");
+    let python = venv_with(
+        root,
+        ".venv-parity",
+        &root.join("scripts/parity/requirements.txt"),
+    )?;
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    run(Command::new(cargo)
+        .args(["build", "--features", "mujoco", "--bin", "lodac"])
+        .current_dir(root))?;
+    run(Command::new(&python)
+        .arg(root.join("scripts/parity/walker_parity.py"))
+        .arg("--lodac")
+        .arg(root.join("target/debug/lodac"))
+        .args(args)
+        .current_dir(root))
+}
+
+/// Create `root/name` as a virtual environment if it is missing (with `$PYTHON` or `python3`), install the
+/// pinned `requirements` into it, and return its interpreter.
+fn venv_with(root: &Path, name: &str, requirements: &Path) -> anyhow::Result<PathBuf> {
+    let venv = root.join(name);
     let python = venv.join("bin/python");
     if !python.exists() {
         let host = std::env::var("PYTHON").unwrap_or_else(|_| "python3".into());
@@ -238,15 +241,6 @@ fn parity(root: &Path, args: Vec<String>) -> anyhow::Result<()> {
             "--disable-pip-version-check",
             "-r",
         ])
-        .arg(root.join("scripts/parity/requirements.txt")))?;
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    run(Command::new(cargo)
-        .args(["build", "--features", "mujoco", "--bin", "lodac"])
-        .current_dir(root))?;
-    run(Command::new(&python)
-        .arg(root.join("scripts/parity/walker_parity.py"))
-        .arg("--lodac")
-        .arg(root.join("target/debug/lodac"))
-        .args(args)
-        .current_dir(root))
+        .arg(requirements))?;
+    Ok(python)
 }

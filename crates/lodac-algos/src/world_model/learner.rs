@@ -101,13 +101,7 @@ pub fn train_step<R: Rng + ?Sized>(
     rng: &mut R,
     device: &Device,
 ) -> (WorldModel, WmMetrics) {
-    let noise = WmNoise::sample(
-        rng,
-        batch.batch,
-        batch.seq_len,
-        model.rssm.stoch_size(),
-        model.rssm.heads(),
-    );
+    let noise = WmNoise::for_batch(rng, &model, batch);
     let terms = elbo(&model, batch, &noise, kl_config(cfg), device);
     let scalars = Tensor::cat(
         vec![
@@ -145,13 +139,7 @@ pub fn evaluate<R: Rng + ?Sized>(
     device: &Device,
 ) -> WmMetrics {
     let model = model.clone().no_grad();
-    let noise = WmNoise::sample(
-        rng,
-        batch.batch,
-        batch.seq_len,
-        model.rssm.stoch_size(),
-        model.rssm.heads(),
-    );
+    let noise = WmNoise::for_batch(rng, &model, batch);
     let t = elbo(&model, batch, &noise, kl_config(cfg), device);
     WmMetrics {
         loss: t.loss.into_scalar::<f32>(),

@@ -143,6 +143,17 @@ impl WmNoise {
         Self { posterior, heads }
     }
 
+    /// [`sample`](Self::sample) sized for `model` and `batch`.
+    pub fn for_batch<R: Rng + ?Sized>(rng: &mut R, model: &WorldModel, batch: &WmBatch) -> Self {
+        Self::sample(
+            rng,
+            batch.batch,
+            batch.seq_len,
+            model.rssm.stoch_size(),
+            model.rssm.heads(),
+        )
+    }
+
     /// The posterior noise as `[B, T, S]`.
     pub fn posterior_tensor(&self, batch: usize, seq_len: usize, device: &Device) -> Tensor<3> {
         let s = self.posterior.len() / (batch * seq_len).max(1);
