@@ -29,6 +29,9 @@ fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
 
 #[test]
 fn mlp_forward_matches_numpy() {
+    // Every test of this binary takes the lock: flex has one process-wide generator, and a test
+    // that initialises a module while another has just seeded it would break that one's determinism.
+    let _rng = rng_lock();
     let g = golden();
     let device = default_device();
     for case in g["mlp"].as_array().expect("cases") {
@@ -49,6 +52,9 @@ fn mlp_forward_matches_numpy() {
 
 #[test]
 fn mlp_forward_keeps_leading_axes() {
+    // Every test of this binary takes the lock: flex has one process-wide generator, and a test
+    // that initialises a module while another has just seeded it would break that one's determinism.
+    let _rng = rng_lock();
     let device = default_device();
     let mlp = MlpConfig::new(3, [8], 2).init(&device);
     let x = Tensor::<3>::zeros([4, 5, 3], &device);
@@ -58,6 +64,8 @@ fn mlp_forward_keeps_leading_axes() {
 
 #[test]
 fn mlp_init_is_pytorch_uniform_bound() {
+    // Every test of this binary takes the lock: flex has one process-wide generator, and a test
+    // that initialises a module while another has just seeded it would break that one's determinism.
     let _rng = rng_lock();
     let device = default_device();
     seed(&device, 3);
@@ -86,6 +94,9 @@ fn mlp_init_is_pytorch_uniform_bound() {
 
 #[test]
 fn adam_with_global_clipping_matches_numpy() {
+    // Every test of this binary takes the lock: flex has one process-wide generator, and a test
+    // that initialises a module while another has just seeded it would break that one's determinism.
+    let _rng = rng_lock();
     let g = golden();
     let device = default_device();
     for case in g["adam"].as_array().expect("cases") {
@@ -171,6 +182,9 @@ fn burn_param_ids(mlp: &Mlp) -> Vec<(lodac_nn::burn::module::ParamId, usize)> {
 
 #[test]
 fn global_norm_clipping_scales_all_grads_to_max_norm() {
+    // Every test of this binary takes the lock: flex has one process-wide generator, and a test
+    // that initialises a module while another has just seeded it would break that one's determinism.
+    let _rng = rng_lock();
     let device = default_device();
     let (mlp, mut grads) = some_grads(&device);
     let before = norm_of(&mlp, &grads);
@@ -195,6 +209,9 @@ fn global_norm_clipping_scales_all_grads_to_max_norm() {
 
 #[test]
 fn global_norm_clipping_leaves_small_grads_alone() {
+    // Every test of this binary takes the lock: flex has one process-wide generator, and a test
+    // that initialises a module while another has just seeded it would break that one's determinism.
+    let _rng = rng_lock();
     let device = default_device();
     let (mlp, mut grads) = some_grads(&device);
     let before: Vec<f32> = grads
@@ -212,6 +229,9 @@ fn global_norm_clipping_leaves_small_grads_alone() {
 
 #[test]
 fn polyak_update_matches_numpy() {
+    // Every test of this binary takes the lock: flex has one process-wide generator, and a test
+    // that initialises a module while another has just seeded it would break that one's determinism.
+    let _rng = rng_lock();
     let g = golden();
     let device = default_device();
     for case in g["polyak"].as_array().expect("cases") {
@@ -239,6 +259,9 @@ fn polyak_update_matches_numpy() {
 
 #[test]
 fn logsumexp_matches_numpy_and_is_stable() {
+    // Every test of this binary takes the lock: flex has one process-wide generator, and a test
+    // that initialises a module while another has just seeded it would break that one's determinism.
+    let _rng = rng_lock();
     let g = golden();
     let device = default_device();
     for case in g["logsumexp"].as_array().expect("cases") {
@@ -266,6 +289,9 @@ fn logsumexp_matches_numpy_and_is_stable() {
 
 #[test]
 fn logsumexp_gradient_is_softmax() {
+    // Every test of this binary takes the lock: flex has one process-wide generator, and a test
+    // that initialises a module while another has just seeded it would break that one's determinism.
+    let _rng = rng_lock();
     let device = default_device();
     let x = Tensor::<2>::from_floats([[1000.0, 1001.0, 999.0], [0.0, 0.0, 0.0]], &device)
         .require_grad();
@@ -307,6 +333,8 @@ fn seeded_run(seed_value: u64) -> (Vec<HostTensor>, Vec<f32>) {
 
 #[test]
 fn same_seed_same_init_and_losses() {
+    // Every test of this binary takes the lock: flex has one process-wide generator, and a test
+    // that initialises a module while another has just seeded it would break that one's determinism.
     let _rng = rng_lock();
     let (init_a, losses_a) = seeded_run(7);
     let (init_b, losses_b) = seeded_run(7);
@@ -322,6 +350,9 @@ fn same_seed_same_init_and_losses() {
 
 #[test]
 fn target_network_leaves_online_trainable() {
+    // Every test of this binary takes the lock: flex has one process-wide generator, and a test
+    // that initialises a module while another has just seeded it would break that one's determinism.
+    let _rng = rng_lock();
     let device = default_device();
     let online = MlpConfig::new(4, [8], 1).init(&device);
     let target = lodac_nn::target_network(&online);
