@@ -45,6 +45,10 @@ pub struct RewardEval {
     pub returns: Vec<f64>,
     /// Every episode's clean (deterministic) return.
     pub clean_returns: Vec<f64>,
+    /// Every episode's steps exposed to the task's own risk (e.g. inside `point_mass_risky`'s red disk);
+    /// all zero on tasks without one.
+    #[serde(default)]
+    pub risk_steps: Vec<u32>,
     /// Reset seeds.
     pub seeds: Vec<u64>,
 }
@@ -60,6 +64,16 @@ pub struct EvalReport {
     pub reference: Option<(f64, f64)>,
     /// Deterministic, then stochastic reward.
     pub results: Vec<RewardEval>,
+}
+
+impl RewardEval {
+    /// Mean steps per episode exposed to the task's own risk (0 on tasks without one).
+    pub fn mean_risk_steps(&self) -> f64 {
+        if self.risk_steps.is_empty() {
+            return 0.0;
+        }
+        self.risk_steps.iter().map(|&s| f64::from(s)).sum::<f64>() / self.risk_steps.len() as f64
+    }
 }
 
 /// Run `lodac eval`.
@@ -119,6 +133,7 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
             reward: name.into(),
             summary,
             clean_returns: episodes.iter().map(|e| e.ret_clean).collect(),
+            risk_steps: episodes.iter().map(|e| e.risk_steps).collect(),
             returns,
             seeds: reset,
         });
@@ -144,11 +159,11 @@ fn write_outputs(
     gifs: bool,
 ) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir)?;
-    let mut csv = String::from("episode,seed,return,clean_return,length,penalties\n");
+    let mut csv = String::from("episode,seed,return,clean_return,length,penalties,risk_steps\n");
     for (i, e) in episodes.iter().enumerate() {
         csv += &format!(
-            "{i},{},{},{},{},{}\n",
-            e.seed, e.ret, e.ret_clean, e.length, e.penalties
+            "{i},{},{},{},{},{},{}\n",
+            e.seed, e.ret, e.ret_clean, e.length, e.penalties, e.risk_steps
         );
     }
     lodac_core::fs::atomic_write(dir.join("returns.csv"), csv)?;
@@ -171,6 +186,9 @@ fn write_outputs(
             },
         ],
     )?;
+    if env.task == lodac_envs::point_mass_risky::NAME {
+        point_mass_paths(&dir.join("paths.png"), episodes)?;
+    }
     if gifs {
         let order = |a: &&EvalEpisode, b: &&EvalEpisode| a.ret.total_cmp(&b.ret);
         let best = episodes.iter().max_by(order);
@@ -192,24 +210,66 @@ fn write_outputs(
     Ok(())
 }
 
+/// `point_mass_risky`: the first 30 episodes' positions over the risky disk and the goal, the quickest
+/// way to see whether a policy cuts through the risk or goes around it.
+fn point_mass_paths(path: &Path, episodes: &[EvalEpisode]) -> anyhow::Result<()> {
+    use lodac_envs::point_mass_risky::{GOAL, GOAL_RADIUS, RISK_CENTER, RISK_RADIUS};
+    let paths: Vec<Vec<(f64, f64)>> = episodes
+        .iter()
+        .take(30)
+        .map(|e| {
+            e.physics
+                .iter()
+                .filter(|s| s.len() >= 2)
+                .map(|s| (s[0], s[1]))
+                .collect()
+        })
+        .collect();
+    let disks = [
+        lodac_eval::plot::Disk {
+            label: "risky region".into(),
+            center: (RISK_CENTER[0], RISK_CENTER[1]),
+            radius: RISK_RADIUS,
+            rgb: [220, 40, 40],
+        },
+        lodac_eval::plot::Disk {
+            label: "goal".into(),
+            center: (GOAL[0], GOAL[1]),
+            radius: GOAL_RADIUS,
+            rgb: [40, 180, 60],
+        },
+    ];
+    let title = format!("positions, {} episodes", paths.len());
+    lodac_eval::plot::paths_png(path, &title, &paths, &disks, (-1.0, 1.0))?;
+    Ok(())
+}
+
 fn print_report(report: &EvalReport, run: &Path) {
     println!("{} on {} ({}):", report.algo, report.task, run.display());
     println!(
-        "  {:<14} {:>9} {:>10} {:>9} {:>9} {:>12} {:>14}",
-        "reward", "episodes", "mean", "CVaR_0.7", "min", "normalized", "norm. CVaR_0.7"
+        "  {:<14} {:>9} {:>10} {:>9} {:>9} {:>12} {:>14} {:>11}",
+        "reward",
+        "episodes",
+        "mean",
+        "CVaR_0.7",
+        "min",
+        "normalized",
+        "norm. CVaR_0.7",
+        "risk steps"
     );
     let opt = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.1}"));
     for r in &report.results {
         let s = &r.summary;
         println!(
-            "  {:<14} {:>9} {:>10.2} {:>9.2} {:>9.2} {:>12} {:>14}",
+            "  {:<14} {:>9} {:>10.2} {:>9.2} {:>9.2} {:>12} {:>14} {:>11.1}",
             r.reward,
             s.episodes,
             s.mean,
             s.cvar_0_7,
             s.min,
             opt(s.normalized_mean),
-            opt(s.normalized_cvar_0_7)
+            opt(s.normalized_cvar_0_7),
+            r.mean_risk_steps()
         );
     }
     println!("  report {}", run.join("eval/report.json").display());

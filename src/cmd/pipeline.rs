@@ -332,21 +332,22 @@ pub fn print_result(result: &PipelineResult) {
             .map_or(0, |r| r.results.first().map_or(0, |x| x.summary.episodes))
     );
     println!(
-        "  {:<14} {:<14} {:>9} {:>9} {:>11} {:>15}",
-        "algorithm", "reward", "mean", "CVaR_0.7", "normalized", "norm. CVaR_0.7"
+        "  {:<14} {:<14} {:>9} {:>9} {:>11} {:>15} {:>11}",
+        "algorithm", "reward", "mean", "CVaR_0.7", "normalized", "norm. CVaR_0.7", "risk steps"
     );
     let opt = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.1}"));
     for report in &result.reports {
         for r in &report.results {
             let s = &r.summary;
             println!(
-                "  {:<14} {:<14} {:>9.2} {:>9.2} {:>11} {:>15}",
+                "  {:<14} {:<14} {:>9.2} {:>9.2} {:>11} {:>15} {:>11.1}",
                 report.algo,
                 r.reward,
                 s.mean,
                 s.cvar_0_7,
                 opt(s.normalized_mean),
-                opt(s.normalized_cvar_0_7)
+                opt(s.normalized_cvar_0_7),
+                r.mean_risk_steps()
             );
         }
     }

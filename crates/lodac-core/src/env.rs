@@ -137,6 +137,10 @@ pub struct StepInfo {
     /// How many stochastic penalties were applied during this step, by the task itself (e.g. the risky region
     /// of `point_mass_risky`) or by a wrapper. Diagnostics only.
     pub penalties: u32,
+    /// How many (sub)steps of this step ended where the task's own random penalty can strike (e.g. inside
+    /// `point_mass_risky`'s red disk), whether or not it struck. Diagnostics only: it measures how much
+    /// risk a policy takes, which the rare penalties themselves show only noisily.
+    pub risk_steps: u32,
 }
 
 /// The result of one [`Env::step`].
@@ -167,6 +171,7 @@ impl Step {
             info: StepInfo {
                 reward_clean: reward,
                 penalties,
+                risk_steps: 0,
             },
         }
     }

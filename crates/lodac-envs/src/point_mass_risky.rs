@@ -153,12 +153,15 @@ impl Env for PointMassRisky {
         // time whatever the policy does (common random numbers across policies).
         let u: f64 = self.risk_rng.random();
         let mut penalties = 0;
-        if Self::in_risky_region(self.pos) && u < RISK_PROB {
+        let exposed = Self::in_risky_region(self.pos);
+        if exposed && u < RISK_PROB {
             reward -= RISK_PENALTY;
             penalties = 1;
         }
         let reward = reward as f32;
-        Ok(Step::continuing(self.observation(), reward, penalties))
+        let mut step = Step::continuing(self.observation(), reward, penalties);
+        step.info.risk_steps = u32::from(exposed);
+        Ok(step)
     }
 
     fn action_spec(&self) -> ActionSpec {

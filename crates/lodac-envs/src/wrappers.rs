@@ -69,6 +69,7 @@ impl<E: Env> Env for ActionRepeat<E> {
             step.reward += next.reward;
             step.info.reward_clean += next.info.reward_clean;
             step.info.penalties += next.info.penalties;
+            step.info.risk_steps += next.info.risk_steps;
             step.obs = next.obs;
             step.terminated = next.terminated;
             step.truncated = next.truncated;

@@ -136,6 +136,105 @@ pub fn histogram_png(
     write_png(path, w, h, &rgb)
 }
 
+/// A filled disk drawn under the paths of [`paths_png`] (e.g. a task's risky region or goal).
+#[derive(Clone, Debug)]
+pub struct Disk {
+    /// Legend label.
+    pub label: String,
+    /// Centre.
+    pub center: (f64, f64),
+    /// Radius, in plot units.
+    pub radius: f64,
+    /// Fill colour.
+    pub rgb: [u8; 3],
+}
+
+/// Draw 2-D paths (e.g. the agent's positions in each evaluation episode) over `disks` in the square
+/// `[lo, hi]^2`, and write it as a PNG at `path`. Each path is a polyline; its start is a dot.
+pub fn paths_png(
+    path: &Path,
+    title: &str,
+    paths: &[Vec<(f64, f64)>],
+    disks: &[Disk],
+    (lo, hi): (f64, f64),
+) -> Result<(), PlotError> {
+    if paths.iter().all(|p| p.is_empty()) || hi <= lo {
+        return Err(PlotError::Empty {
+            path: path.to_path_buf(),
+            what: "no path points to draw (or an empty square)".into(),
+        });
+    }
+    let (w, h) = (560u32, 560u32);
+    let mut rgb = vec![0u8; (w * h * 3) as usize];
+    let draw = |message: String| PlotError::Draw {
+        path: path.to_path_buf(),
+        message,
+    };
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| draw(e.to_string()))?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(32)
+            .y_label_area_size(40)
+            .build_cartesian_2d(lo..hi, lo..hi)
+            .map_err(|e| draw(e.to_string()))?;
+        chart
+            .configure_mesh()
+            .disable_mesh()
+            .draw()
+            .map_err(|e| draw(e.to_string()))?;
+        for d in disks {
+            let color = RGBColor(d.rgb[0], d.rgb[1], d.rgb[2]);
+            // A disk as a filled polygon, so that its radius is in plot units on both axes.
+            let ring: Vec<(f64, f64)> = (0..64)
+                .map(|k| {
+                    let t = k as f64 / 64.0 * std::f64::consts::TAU;
+                    (
+                        d.center.0 + d.radius * t.cos(),
+                        d.center.1 + d.radius * t.sin(),
+                    )
+                })
+                .collect();
+            chart
+                .draw_series(std::iter::once(Polygon::new(
+                    ring,
+                    color.mix(0.35).filled(),
+                )))
+                .map_err(|e| draw(e.to_string()))?
+                .label(d.label.clone())
+                .legend(move |(x, y)| {
+                    Rectangle::new([(x, y - 5), (x + 14, y + 5)], color.filled())
+                });
+        }
+        for p in paths {
+            chart
+                .draw_series(LineSeries::new(
+                    p.iter().copied(),
+                    BLUE.mix(0.5).stroke_width(1),
+                ))
+                .map_err(|e| draw(e.to_string()))?;
+            if let Some(&start) = p.first() {
+                chart
+                    .draw_series(std::iter::once(Circle::new(start, 3, BLACK.filled())))
+                    .map_err(|e| draw(e.to_string()))?;
+            }
+        }
+        if !disks.is_empty() {
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::LowerLeft)
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .draw()
+                .map_err(|e| draw(e.to_string()))?;
+        }
+        root.present().map_err(|e| draw(e.to_string()))?;
+    }
+    write_png(path, w, h, &rgb)
+}
+
 /// Encode an RGB buffer as PNG and write it atomically.
 pub fn write_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<(), PlotError> {
     let write = |message: String| PlotError::Write {
@@ -178,6 +277,29 @@ mod tests {
             img.pixels().any(|p| p.0[2] > 200 && p.0[0] < 180),
             "no bars drawn"
         );
+    }
+
+    #[test]
+    fn draws_paths_over_disks() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("p.png");
+        let disk = Disk {
+            label: "risky".into(),
+            center: (0.0, 0.0),
+            radius: 0.35,
+            rgb: [220, 40, 40],
+        };
+        let paths = vec![vec![(-0.7, 0.0), (0.0, 0.5), (0.7, 0.0)]];
+        paths_png(&path, "paths", &paths, &[disk], (-1.0, 1.0)).expect("draw");
+        let img = image::open(&path).expect("a PNG").to_rgb8();
+        // The disk's centre pixel is tinted red, and some path pixels are blue.
+        assert!(
+            img.pixels()
+                .any(|p| p.0[0] > 200 && p.0[1] < 200 && p.0[2] < 200)
+        );
+        assert!(img.pixels().any(|p| p.0[2] > 200 && p.0[0] < 180));
+        let err = paths_png(&path, "t", &[vec![]], &[], (-1.0, 1.0)).expect_err("empty");
+        assert!(err.to_string().contains("p.png"), "{err}");
     }
 
     #[test]

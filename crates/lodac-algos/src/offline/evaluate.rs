@@ -86,6 +86,8 @@ pub struct EvalEpisode {
     pub length: usize,
     /// Stochastic penalties applied.
     pub penalties: u32,
+    /// Steps that ended exposed to the task's own risk ([`lodac_core::env::StepInfo::risk_steps`]).
+    pub risk_steps: u32,
     /// Physics states after the reset and after every step (to re-render the episode).
     pub physics: Vec<Vec<f64>>,
 }
@@ -123,6 +125,7 @@ pub fn evaluate_policy(
             ret_clean: 0.0,
             length: 0,
             penalties: 0,
+            risk_steps: 0,
             physics: vec![e.physics_state()],
         });
     }
@@ -148,6 +151,7 @@ pub fn evaluate_policy(
             ep.ret_clean += f64::from(step.info.reward_clean);
             ep.length += 1;
             ep.penalties += step.info.penalties;
+            ep.risk_steps += step.info.risk_steps;
             ep.physics.push(envs[i].physics_state());
             let len = spec.image_len();
             images[i * len..(i + 1) * len].copy_from_slice(&step.obs.image);
