@@ -48,7 +48,7 @@ pub enum Command {
     Pipeline(crate::cmd::pipeline::PipelineArgs),
     /// The 15-minute demo: the pipeline on point_mass_risky (quick preset, a dataset of its risky and
     /// safe paths, its stochastic reward), LODAC (CVaR_0.7) against the same agent with the
-    /// risk-neutral measure, with a results table.
+    /// risk-neutral measure and the baselines LOMPO, COMBO and LODAC-O, with a results table.
     Quickstart(crate::cmd::pipeline::QuickstartArgs),
     /// List, describe and render the environments.
     #[command(subcommand)]

@@ -63,6 +63,12 @@ pub struct PipelineConfig {
     /// Evaluation episodes per reward (`eval --episodes`; the paper: 100).
     #[schemars(range(min = 1, max = 100000))]
     pub eval_episodes: usize,
+    /// Agents (with their evaluations) trained at once when several `--algo` are given. Each agent's
+    /// numbers do not depend on this (every agent has its own seed streams); on 2 cores, 2 cuts the
+    /// quickstart's agent stages by about a third, since one agent's small matrices do not keep both
+    /// cores busy.
+    #[schemars(range(min = 1, max = 64))]
+    pub parallel_agents: usize,
 }
 
 impl Default for PipelineConfig {
@@ -72,6 +78,7 @@ impl Default for PipelineConfig {
             dataset_transitions: 100_000,
             reference_episodes: 20,
             eval_episodes: 100,
+            parallel_agents: 1,
         }
     }
 }

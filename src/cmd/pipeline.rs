@@ -246,70 +246,131 @@ pub fn run_pipeline(args: &PipelineArgs) -> anyhow::Result<PipelineResult> {
         });
     }
 
-    // 4. Agents and 5. their evaluations.
-    let mut reports = Vec::new();
-    for &algo in &args.algo {
-        let agent_key = serde_json::json!({
-            "stage": "agent", "world_model": address(&wm_key), "algo": algo.name(),
-            "agent": config.agent, "algorithm": crate::cmd::agent::algo_config_json(algo, &config)?,
-            "seed": seed,
-        });
-        let agent_dir = root.join(format!("agent-{}-{}", algo.name(), address(&agent_key)));
-        let started = Instant::now();
-        let reused = agent_dir.join("done.json").is_file();
-        if !reused {
-            println!("[pipeline] agent {}: {}", algo.name(), agent_dir.display());
-            crate::cmd::agent::train(&crate::cmd::agent::TrainArgs {
-                algo,
-                world_model: wm_dir.clone(),
-                dataset: Some(dataset_dir.clone()),
-                run: run_args(&agent_dir),
-                config: layers.clone(),
-            })?;
-            mark_done(&agent_dir, &agent_key)?;
+    // 4. Agents and 5. their evaluations, `parallel_agents` at a time; results in `--algo` order.
+    let agent_stage = |algo: Algo| -> anyhow::Result<(Vec<StageRecord>, EvalReport)> {
+        run_agent_stage(
+            algo, &config, &layers, &root, &wm_key, &wm_dir, &dataset_dir,
+        )
+    };
+    let workers = p.parallel_agents.clamp(1, args.algo.len().max(1));
+    let mut outcomes: Vec<Option<anyhow::Result<(Vec<StageRecord>, EvalReport)>>> =
+        (0..args.algo.len()).map(|_| None).collect();
+    if workers == 1 {
+        for (slot, &algo) in outcomes.iter_mut().zip(&args.algo) {
+            *slot = Some(agent_stage(algo));
         }
-        stages.push(StageRecord {
-            stage: format!("agent:{}", algo.name()),
-            dir: agent_dir.clone(),
-            reused,
-            secs: started.elapsed().as_secs_f64(),
+    } else {
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        let done = std::sync::Mutex::new(&mut outcomes);
+        std::thread::scope(|scope| {
+            for _ in 0..workers {
+                scope.spawn(|| {
+                    loop {
+                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        let Some(&algo) = args.algo.get(i) else { break };
+                        let outcome = agent_stage(algo);
+                        let failed = outcome.is_err();
+                        if let Ok(mut slots) = done.lock() {
+                            slots[i] = Some(outcome);
+                        }
+                        if failed {
+                            // Stop handing out work; the other worker finishes its agent.
+                            next.store(args.algo.len(), std::sync::atomic::Ordering::Relaxed);
+                        }
+                    }
+                });
+            }
         });
-        let started = Instant::now();
-        let report_file = agent_dir.join("eval/report.json");
-        let eval_key = serde_json::json!({"episodes": p.eval_episodes, "seed": seed});
-        let eval_done = agent_dir.join("eval/done.json");
-        let reused = report_file.is_file()
-            && std::fs::read_to_string(&eval_done).is_ok_and(|t| {
-                serde_json::from_str::<serde_json::Value>(&t).is_ok_and(|v| v == eval_key)
-            });
-        let report = if reused {
-            serde_json::from_str(&std::fs::read_to_string(&report_file)?)
-                .with_context(|| format!("parsing {}", report_file.display()))?
-        } else {
-            println!(
-                "[pipeline] evaluation {}: {} episodes",
-                algo.name(),
-                p.eval_episodes
-            );
-            let report = crate::cmd::eval::evaluate(&EvalArgs {
-                run: agent_dir.clone(),
-                episodes: p.eval_episodes,
-                seed,
-                no_gif: false,
-            })?;
-            lodac_core::fs::atomic_write(&eval_done, eval_key.to_string())?;
-            report
-        };
-        stages.push(StageRecord {
-            stage: format!("eval:{}", algo.name()),
-            dir: agent_dir.join("eval"),
-            reused,
-            secs: started.elapsed().as_secs_f64(),
-        });
-        reports.push(report);
+    }
+    let mut reports = Vec::new();
+    for (outcome, algo) in outcomes.into_iter().zip(&args.algo) {
+        match outcome {
+            Some(Ok((records, report))) => {
+                stages.extend(records);
+                reports.push(report);
+            }
+            Some(Err(e)) => return Err(e.context(format!("agent {}", algo.name()))),
+            None => anyhow::bail!(
+                "agent {}: not run, because another agent of this pipeline failed first",
+                algo.name()
+            ),
+        }
     }
     let result = PipelineResult { stages, reports };
     Ok(result)
+}
+
+/// One agent's training and evaluation stages (content-addressed under `root`).
+fn run_agent_stage(
+    algo: Algo,
+    config: &LodacConfig,
+    layers: &ConfigArgs,
+    root: &Path,
+    wm_key: &serde_json::Value,
+    wm_dir: &Path,
+    dataset_dir: &Path,
+) -> anyhow::Result<(Vec<StageRecord>, EvalReport)> {
+    let p = &config.pipeline;
+    let seed = config.run.seed;
+    let mut stages = Vec::new();
+    let agent_key = serde_json::json!({
+        "stage": "agent", "world_model": address(wm_key), "algo": algo.name(),
+        "agent": config.agent, "algorithm": crate::cmd::agent::algo_config_json(algo, config)?,
+        "seed": seed,
+    });
+    let agent_dir = root.join(format!("agent-{}-{}", algo.name(), address(&agent_key)));
+    let started = Instant::now();
+    let reused = agent_dir.join("done.json").is_file();
+    if !reused {
+        println!("[pipeline] agent {}: {}", algo.name(), agent_dir.display());
+        crate::cmd::agent::train(&crate::cmd::agent::TrainArgs {
+            algo,
+            world_model: wm_dir.to_path_buf(),
+            dataset: Some(dataset_dir.to_path_buf()),
+            run: run_args(&agent_dir),
+            config: layers.clone(),
+        })?;
+        mark_done(&agent_dir, &agent_key)?;
+    }
+    stages.push(StageRecord {
+        stage: format!("agent:{}", algo.name()),
+        dir: agent_dir.clone(),
+        reused,
+        secs: started.elapsed().as_secs_f64(),
+    });
+    let started = Instant::now();
+    let report_file = agent_dir.join("eval/report.json");
+    let eval_key = serde_json::json!({"episodes": p.eval_episodes, "seed": seed});
+    let eval_done = agent_dir.join("eval/done.json");
+    let reused = report_file.is_file()
+        && std::fs::read_to_string(&eval_done).is_ok_and(|t| {
+            serde_json::from_str::<serde_json::Value>(&t).is_ok_and(|v| v == eval_key)
+        });
+    let report = if reused {
+        serde_json::from_str(&std::fs::read_to_string(&report_file)?)
+            .with_context(|| format!("parsing {}", report_file.display()))?
+    } else {
+        println!(
+            "[pipeline] evaluation {}: {} episodes",
+            algo.name(),
+            p.eval_episodes
+        );
+        let report = crate::cmd::eval::evaluate(&EvalArgs {
+            run: agent_dir.clone(),
+            episodes: p.eval_episodes,
+            seed,
+            no_gif: false,
+        })?;
+        lodac_core::fs::atomic_write(&eval_done, eval_key.to_string())?;
+        report
+    };
+    stages.push(StageRecord {
+        stage: format!("eval:{}", algo.name()),
+        dir: agent_dir.join("eval"),
+        reused,
+        secs: started.elapsed().as_secs_f64(),
+    });
+    Ok((stages, report))
 }
 
 /// Print the stage table and the results table.
@@ -369,7 +430,8 @@ pub struct QuickstartArgs {
 }
 
 /// Run `lodac quickstart`: the pipeline on `point_mass_risky` with the `quick` preset, LODAC (CVaR_0.7)
-/// against the same agent with the risk-neutral measure.
+/// against the same agent with the risk-neutral measure, and the paper's three baselines (LOMPO, COMBO,
+/// LODAC-O) on the same world model and buffers.
 ///
 /// The dataset mixes the task's risky straight path and its safe detour (with action noise), and the
 /// reward is the task's own stochastic reward: a rare penalty of 15 in the red disk on the straight
@@ -382,7 +444,13 @@ pub fn quickstart(args: QuickstartArgs) -> anyhow::Result<()> {
     let pipeline = PipelineArgs {
         task: "point_mass_risky".into(),
         dataset: PipelineDataset::Mixed,
-        algo: vec![Algo::Lodac, Algo::LodacNeutral],
+        algo: vec![
+            Algo::Lodac,
+            Algo::LodacNeutral,
+            Algo::Lompo,
+            Algo::Combo,
+            Algo::LodacO,
+        ],
         deterministic: true,
         config: ConfigArgs {
             preset: Some("quick".into()),

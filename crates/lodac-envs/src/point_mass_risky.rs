@@ -62,8 +62,10 @@ pub const START_JITTER: f64 = 0.05;
 pub const GOAL: [f64; 2] = [0.7, 0.0];
 /// Drawn radius of the goal.
 pub const GOAL_RADIUS: f64 = 0.1;
-/// Drawn radius of the agent.
-pub const AGENT_RADIUS: f64 = 0.07;
+/// Drawn radius of the agent: about 5 px at 64 px. (A first version drew it at 0.07, about 2 px, and the
+/// `quick` world model's posterior collapsed onto the prior: its reconstructions showed the arena and the
+/// goal but never the agent, so the agents acted blind; see docs/algorithms/lodac.md.)
+pub const AGENT_RADIUS: f64 = 0.15;
 /// Centre of the risky region.
 pub const RISK_CENTER: [f64; 2] = [0.0, 0.0];
 /// Radius of the risky region.
