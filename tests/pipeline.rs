@@ -1,6 +1,6 @@
 //! `lodac pipeline --preset debug` end to end with LODAC, LOMPO, COMBO and LODAC-O: every stage runs, the
 //! results table is printed, and a second invocation reuses every finished stage while a changed LODAC
-//! setting retrains only LODAC.
+//! setting retrains only LODAC; `--behaviour-run` takes an existing SAC run instead of training one.
 
 mod common;
 
@@ -53,4 +53,54 @@ fn debug_pipeline_runs_every_stage_and_reuses_finished_ones() {
         &[&args[..], &["--set", "lodac.critic_lr=0.001"]].concat(),
     )));
     assert_eq!(third.matches("(reused)").count(), 9, "{third}");
+
+    // An existing SAC run as the behaviour policy: no behaviour training, a dataset made from it.
+    let behaviour = std::fs::read_dir(tmp.path().join("pipeline"))
+        .expect("pipeline folder")
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .find(|p| {
+            p.file_name()
+                .is_some_and(|n| n.to_string_lossy().starts_with("behaviour-"))
+        })
+        .expect("a behaviour stage folder");
+    let behaviour = behaviour.to_str().expect("utf8");
+    let given = |dataset: &str, run: &str| {
+        lodac(&[
+            "pipeline",
+            "--task",
+            "point_mass_risky",
+            "--dataset",
+            dataset,
+            "--algo",
+            "lompo",
+            "--behaviour-run",
+            run,
+            "--preset",
+            "debug",
+            "--set",
+            &runs,
+        ])
+    };
+    let fourth = stdout(&ok(given("expert", behaviour)));
+    assert!(fourth.contains("(given)"), "{fourth}");
+    assert!(
+        fourth.contains("[pipeline] dataset:"),
+        "a new dataset:\n{fourth}"
+    );
+    // Errors: a dataset that needs no behaviour policy, and a folder that is not a SAC run.
+    let out = given("mixed", behaviour);
+    assert!(!out.status.success());
+    assert!(
+        common::stderr(&out).contains("--behaviour-run is only for"),
+        "{}",
+        common::stderr(&out)
+    );
+    let missing = tmp.path().join("no-such-run");
+    let out = given("expert", missing.to_str().expect("utf8"));
+    assert!(!out.status.success());
+    assert!(
+        common::stderr(&out).contains("policies.json"),
+        "{}",
+        common::stderr(&out)
+    );
 }

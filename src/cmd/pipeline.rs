@@ -75,6 +75,11 @@ pub struct PipelineArgs {
     /// paper's stochastic experiments).
     #[arg(long)]
     pub deterministic: bool,
+    /// Use this finished SAC run (`lodac behaviour train`) as the behaviour policy instead of training
+    /// one; the later stages are addressed by its `checkpoints/policies.json`. Only with the SAC
+    /// datasets (expert, medium, expert_replay).
+    #[arg(long, value_name = "SAC_RUN_DIR")]
+    pub behaviour_run: Option<PathBuf>,
     /// Configuration layers (every section; `[pipeline]` sets the stage sizes).
     #[command(flatten)]
     pub config: ConfigArgs,
@@ -132,17 +137,45 @@ pub fn run_pipeline(args: &PipelineArgs) -> anyhow::Result<PipelineResult> {
     let mut stages = Vec::new();
     let seed = config.run.seed;
 
-    // 1. Behaviour policy (SAC on states).
-    let behaviour_key = serde_json::json!({
-        "stage": "behaviour", "task": args.task, "env": config.env, "sac": config.sac,
-        "steps": p.behaviour_steps, "seed": seed,
-    });
-    let behaviour_dir = root.join(format!(
-        "behaviour-{}-{}",
-        args.task,
-        address(&behaviour_key)
-    ));
-    if args.dataset.needs_behaviour() {
+    // 1. Behaviour policy (SAC on states), trained here or given by --behaviour-run.
+    let (behaviour_key, behaviour_dir) = match &args.behaviour_run {
+        Some(dir) => {
+            anyhow::ensure!(
+                args.dataset.needs_behaviour(),
+                "--behaviour-run is only for the SAC datasets (expert, medium, expert_replay), not {}",
+                args.dataset.name()
+            );
+            let index = dir.join("checkpoints/policies.json");
+            let hash = lodac_core::fs::sha256_file(&index).with_context(|| {
+                format!(
+                    "--behaviour-run {}: no {} (is it a finished `lodac behaviour train` run?)",
+                    dir.display(),
+                    index.display()
+                )
+            })?;
+            let key = serde_json::json!({
+                "stage": "behaviour", "task": args.task, "policies_json_sha256": hash,
+            });
+            (key, dir.clone())
+        }
+        None => {
+            let key = serde_json::json!({
+                "stage": "behaviour", "task": args.task, "env": config.env, "sac": config.sac,
+                "steps": p.behaviour_steps, "seed": seed,
+            });
+            let dir = root.join(format!("behaviour-{}-{}", args.task, address(&key)));
+            (key, dir)
+        }
+    };
+    if let Some(dir) = &args.behaviour_run {
+        println!("[pipeline] behaviour policy: {} (given)", dir.display());
+        stages.push(StageRecord {
+            stage: "behaviour".into(),
+            dir: dir.clone(),
+            reused: true,
+            secs: 0.0,
+        });
+    } else if args.dataset.needs_behaviour() {
         let started = Instant::now();
         let reused = behaviour_dir.join("done.json").is_file();
         if !reused {
@@ -249,7 +282,13 @@ pub fn run_pipeline(args: &PipelineArgs) -> anyhow::Result<PipelineResult> {
     // 4. Agents and 5. their evaluations, `parallel_agents` at a time; results in `--algo` order.
     let agent_stage = |algo: Algo| -> anyhow::Result<(Vec<StageRecord>, EvalReport)> {
         run_agent_stage(
-            algo, &config, &layers, &root, &wm_key, &wm_dir, &dataset_dir,
+            algo,
+            &config,
+            &layers,
+            &root,
+            &wm_key,
+            &wm_dir,
+            &dataset_dir,
         )
     };
     let workers = p.parallel_agents.clamp(1, args.algo.len().max(1));
@@ -444,6 +483,7 @@ pub fn quickstart(args: QuickstartArgs) -> anyhow::Result<()> {
     let pipeline = PipelineArgs {
         task: "point_mass_risky".into(),
         dataset: PipelineDataset::Mixed,
+        behaviour_run: None,
         algo: vec![
             Algo::Lodac,
             Algo::LodacNeutral,

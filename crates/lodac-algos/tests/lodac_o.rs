@@ -174,9 +174,37 @@ fn one_step_buffer(n: usize) -> ReplayBuffer {
     b
 }
 
+/// The same states as [`one_step_buffer`] with uniform actions in `[-1, 1]^2` (as the initial
+/// synthetic rollouts of Alg. 1) and reward `a_0`: a synthetic buffer whose actions are not the
+/// behaviour policy's.
+fn uniform_action_buffer(n: usize) -> ReplayBuffer {
+    let mut rng = SeedTree::new(4).child("synthetic").rng();
+    let mut b = ReplayBuffer::new(2, 2, n);
+    for i in 0..n {
+        let z = STATES[i % STATES.len()];
+        let a = [
+            rng.random_range(-1.0f32..1.0),
+            rng.random_range(-1.0f32..1.0),
+        ];
+        b.push(&z, &a, a[0], &z, true);
+    }
+    b
+}
+
 fn train(
     agent: &mut LodacOLearner,
     buffer: &ReplayBuffer,
+    updates: usize,
+    seed: u64,
+) -> Vec<Vec<Metric>> {
+    train_mixed(agent, buffer, buffer, updates, seed)
+}
+
+/// Updates on `real` rows from `buffer` and `synthetic` rows from `synthetic_buffer`.
+fn train_mixed(
+    agent: &mut LodacOLearner,
+    buffer: &ReplayBuffer,
+    synthetic_buffer: &ReplayBuffer,
     updates: usize,
     seed: u64,
 ) -> Vec<Vec<Metric>> {
@@ -185,7 +213,7 @@ fn train(
     let mut all = Vec::with_capacity(updates);
     for _ in 0..updates {
         let real = buffer.sample(nr, &mut rng);
-        let synthetic = buffer.sample(ns, &mut rng);
+        let synthetic = synthetic_buffer.sample(ns, &mut rng);
         let m = agent.update(&real, &synthetic);
         for (tag, v) in &m {
             assert!(v.is_finite(), "{tag} = {v}");
@@ -220,7 +248,10 @@ fn vae_reconstructs_behaviour_actions_and_the_actor_improves_within_phi() {
     let phi = config.phi;
     let buffer = one_step_buffer(512);
     let mut agent = learner(&config, 2, 2, 1);
-    let log = train(&mut agent, &buffer, 600, 2);
+    // Synthetic rows with uniform actions: the VAE must still model the behaviour (real) actions,
+    // which it would not if it were fitted to the concatenated batch (it would average in the
+    // uniform actions, about halving every behaviour action).
+    let log = train_mixed(&mut agent, &buffer, &uniform_action_buffer(512), 600, 2);
 
     // Schedule: the actor (and targets) on every 2nd update only.
     assert!(metric(&log[0], "actor_loss").is_none());
@@ -309,13 +340,17 @@ fn cvar_actor_perturbs_towards_the_safe_side_and_the_neutral_actor_towards_the_r
     let buffer = risky_buffer(1024);
     let mut pushes = Vec::new();
     for risk in [RiskMeasure::Cvar { alpha: 0.7 }, RiskMeasure::Neutral] {
+        // O-RAAC's actor lr (1e-4, not the faster debug one): the critic must learn how the spread
+        // grows with `a` before the actor commits, or the perturbation saturates at +phi while the
+        // critic is still mean-like and tanh's vanishing gradient keeps it there.
         let config = LodacOConfig {
             kappa: 0.1,
             risk,
+            actor_lr: 1e-4,
             ..debug_config()
         };
         let mut agent = learner(&config, 2, 1, 5);
-        train(&mut agent, &buffer, 400, 6);
+        train(&mut agent, &buffer, 800, 6);
         let vae = agent.vae_action(&feat, 2);
         let mean = agent.mean_action(&feat, 2);
         pushes.push([mean[0] - vae[0], mean[1] - vae[1]]);

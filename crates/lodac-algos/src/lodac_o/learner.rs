@@ -166,14 +166,27 @@ impl LatentAgent for LodacOLearner {
         (self.config.batch_real, self.config.batch_synthetic)
     }
 
-    /// VAE step and critic step on `real` and `synthetic` concatenated; on every
+    /// VAE step on `real` only, critic step on `real` and `synthetic` concatenated; on every
     /// `policy_delay`-th update (the 2nd, 4th, ... with the default 2) also the actor step and the
     /// Polyak update of both targets. The actor's metrics are only returned on those updates.
+    ///
+    /// The VAE is the model of the *behaviour* policy (O-RAAC fits it to the dataset), so it sees only
+    /// `B_latent`'s actions. Fitted to the synthetic rows too, it would learn the uniform actions of the
+    /// initial rollouts and then the agent's own rollout actions, and the policy (its decoded action
+    /// plus a perturbation of at most phi) would drift by up to phi per round, away from the data: on
+    /// point_mass_risky that drove the agent into the opposite wall (return 6.6, below random's 28).
     fn update(&mut self, real: &HostBatch, synthetic: &HostBatch) -> Vec<Metric> {
         let host = real.concat(synthetic);
         let batch = Batch::from_host(&host, self.feat_dim, self.action_dim, &self.device);
+        let behaviour = Batch::from_host(real, self.feat_dim, self.action_dim, &self.device);
         let cfg = &self.config;
-        let v = update_vae(&mut self.nets, &mut self.opt, &batch, &mut self.rng, cfg);
+        let v = update_vae(
+            &mut self.nets,
+            &mut self.opt,
+            &behaviour,
+            &mut self.rng,
+            cfg,
+        );
         let c = update_critic(&mut self.nets, &mut self.opt, &batch, &mut self.rng, cfg);
         self.updates += 1;
         let mut metrics = vec![
