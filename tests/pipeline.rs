@@ -1,6 +1,7 @@
 //! `lodac pipeline --preset debug` end to end with LODAC, LOMPO, COMBO and LODAC-O: every stage runs, the
 //! results table is printed, and a second invocation reuses every finished stage while a changed LODAC
-//! setting retrains only LODAC; `--behaviour-run` takes an existing SAC run instead of training one.
+//! setting retrains only LODAC; two agents at a time give the same numbers; `--behaviour-run` takes an
+//! existing SAC run instead of training one.
 
 mod common;
 
@@ -47,6 +48,15 @@ fn debug_pipeline_runs_every_stage_and_reuses_finished_ones() {
     // The same results table.
     let table = |s: &str| s[s.find("results").expect("table")..].to_string();
     assert_eq!(table(&first), table(&second));
+
+    // Two agents at a time, from scratch in another folder: the same numbers.
+    let tmp2 = tempfile::tempdir().expect("tempdir");
+    let runs2 = format!("run.runs_dir={}", tmp2.path().display());
+    let mut parallel_args = args.to_vec();
+    parallel_args.truncate(parallel_args.len() - 2);
+    parallel_args.extend(["--set", runs2.as_str(), "--set", "pipeline.parallel_agents=2"]);
+    let parallel = stdout(&ok(lodac(&parallel_args)));
+    assert_eq!(table(&first), table(&parallel), "parallel_agents = 2 changed results");
 
     // A different LODAC setting: only LODAC's agent and evaluation run again.
     let third = stdout(&ok(lodac(
