@@ -54,9 +54,18 @@ fn debug_pipeline_runs_every_stage_and_reuses_finished_ones() {
     let runs2 = format!("run.runs_dir={}", tmp2.path().display());
     let mut parallel_args = args.to_vec();
     parallel_args.truncate(parallel_args.len() - 2);
-    parallel_args.extend(["--set", runs2.as_str(), "--set", "pipeline.parallel_agents=2"]);
+    parallel_args.extend([
+        "--set",
+        runs2.as_str(),
+        "--set",
+        "pipeline.parallel_agents=2",
+    ]);
     let parallel = stdout(&ok(lodac(&parallel_args)));
-    assert_eq!(table(&first), table(&parallel), "parallel_agents = 2 changed results");
+    assert_eq!(
+        table(&first),
+        table(&parallel),
+        "parallel_agents = 2 changed results"
+    );
 
     // A different LODAC setting: only LODAC's agent and evaluation run again.
     let third = stdout(&ok(lodac(
