@@ -280,7 +280,7 @@ pub fn run_pipeline(args: &PipelineArgs) -> anyhow::Result<PipelineResult> {
     }
 
     // 4. Agents and 5. their evaluations, `parallel_agents` at a time; results in `--algo` order.
-    let agent_stage = |algo: Algo| -> anyhow::Result<(Vec<StageRecord>, EvalReport)> {
+    let agent_stage = |algo: Algo| -> AgentOutcome {
         run_agent_stage(
             algo,
             &config,
@@ -292,8 +292,7 @@ pub fn run_pipeline(args: &PipelineArgs) -> anyhow::Result<PipelineResult> {
         )
     };
     let workers = p.parallel_agents.clamp(1, args.algo.len().max(1));
-    let mut outcomes: Vec<Option<anyhow::Result<(Vec<StageRecord>, EvalReport)>>> =
-        (0..args.algo.len()).map(|_| None).collect();
+    let mut outcomes: Vec<Option<AgentOutcome>> = (0..args.algo.len()).map(|_| None).collect();
     if workers == 1 {
         for (slot, &algo) in outcomes.iter_mut().zip(&args.algo) {
             *slot = Some(agent_stage(algo));
@@ -339,6 +338,9 @@ pub fn run_pipeline(args: &PipelineArgs) -> anyhow::Result<PipelineResult> {
     Ok(result)
 }
 
+/// An agent's stage records (training, evaluation) and its evaluation report.
+type AgentOutcome = anyhow::Result<(Vec<StageRecord>, EvalReport)>;
+
 /// One agent's training and evaluation stages (content-addressed under `root`).
 fn run_agent_stage(
     algo: Algo,
@@ -348,7 +350,7 @@ fn run_agent_stage(
     wm_key: &serde_json::Value,
     wm_dir: &Path,
     dataset_dir: &Path,
-) -> anyhow::Result<(Vec<StageRecord>, EvalReport)> {
+) -> AgentOutcome {
     let p = &config.pipeline;
     let seed = config.run.seed;
     let mut stages = Vec::new();
