@@ -293,33 +293,27 @@ pub fn run_pipeline(args: &PipelineArgs) -> anyhow::Result<PipelineResult> {
     };
     let workers = p.parallel_agents.clamp(1, args.algo.len().max(1));
     let mut outcomes: Vec<Option<AgentOutcome>> = (0..args.algo.len()).map(|_| None).collect();
-    if workers == 1 {
-        for (slot, &algo) in outcomes.iter_mut().zip(&args.algo) {
-            *slot = Some(agent_stage(algo));
-        }
-    } else {
-        let next = std::sync::atomic::AtomicUsize::new(0);
-        let done = std::sync::Mutex::new(&mut outcomes);
-        std::thread::scope(|scope| {
-            for _ in 0..workers {
-                scope.spawn(|| {
-                    loop {
-                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                        let Some(&algo) = args.algo.get(i) else { break };
-                        let outcome = agent_stage(algo);
-                        let failed = outcome.is_err();
-                        if let Ok(mut slots) = done.lock() {
-                            slots[i] = Some(outcome);
-                        }
-                        if failed {
-                            // Stop handing out work; the other worker finishes its agent.
-                            next.store(args.algo.len(), std::sync::atomic::Ordering::Relaxed);
-                        }
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let done = std::sync::Mutex::new(&mut outcomes);
+    std::thread::scope(|scope| {
+        for _ in 0..workers {
+            scope.spawn(|| {
+                loop {
+                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    let Some(&algo) = args.algo.get(i) else { break };
+                    let outcome = agent_stage(algo);
+                    let failed = outcome.is_err();
+                    if let Ok(mut slots) = done.lock() {
+                        slots[i] = Some(outcome);
                     }
-                });
-            }
-        });
-    }
+                    if failed {
+                        // Stop handing out work; a running agent still finishes.
+                        next.store(args.algo.len(), std::sync::atomic::Ordering::Relaxed);
+                    }
+                }
+            });
+        }
+    });
     let mut reports = Vec::new();
     for (outcome, algo) in outcomes.into_iter().zip(&args.algo) {
         match outcome {
