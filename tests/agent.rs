@@ -79,6 +79,7 @@ fn trains_an_agent_and_evaluates_it_from_pixels() {
     assert_eq!(results.len(), 2);
     for r in results {
         assert_eq!(r["returns"].as_array().expect("returns").len(), 3);
+        assert_eq!(r["risk_steps"].as_array().expect("risk_steps").len(), 3);
         assert!(r["summary"]["cvar_0_7"].as_f64().is_some());
         assert!(
             r["summary"]["normalized_mean"].as_f64().is_some(),
@@ -90,12 +91,19 @@ fn trains_an_agent_and_evaluates_it_from_pixels() {
         "return_histogram.png",
         "best.gif",
         "worst.gif",
+        "paths.png",
     ] {
         assert!(
             dir.join("eval/stochastic").join(file).is_file(),
             "{file} missing"
         );
     }
+    let csv = std::fs::read_to_string(dir.join("eval/deterministic/returns.csv")).expect("csv");
+    assert!(
+        csv.starts_with("episode,seed,return,clean_return,length,penalties,risk_steps\n"),
+        "{csv}"
+    );
+    assert!(text.contains("risk steps"), "{text}");
     // Same seed, same evaluation.
     let again = ok(lodac(&["eval", "--run", &agent, "--episodes", "3"]));
     assert_eq!(stdout(&again), text);

@@ -290,6 +290,7 @@ mod tests {
         let d = (0.2f64 * 0.2 + 0.5 * 0.5).sqrt();
         assert!((step.reward as f64 - (1.0 - d / 2.0)).abs() < 1e-6);
         assert_eq!(step.info.penalties, 0);
+        assert_eq!(step.info.risk_steps, 0, "outside the region");
         // One step of full force from rest: v = dt * accel = 0.1, p += dt * v = 0.005.
         env.set_physics_state(&[0.5, 0.5, 0.0, 0.0]).expect("state");
         env.step(&[1.0, -1.0]).expect("step");
@@ -307,6 +308,8 @@ mod tests {
         for _ in 0..n {
             env.set_physics_state(&[0.0, 0.0, 0.0, 0.0]).expect("state");
             let step = env.step(&[0.0, 0.0]).expect("step");
+            // Every step inside counts as exposed, struck or not.
+            assert_eq!(step.info.risk_steps, 1);
             if step.info.penalties == 1 {
                 hits += 1;
                 assert!(

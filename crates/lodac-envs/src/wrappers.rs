@@ -219,7 +219,10 @@ mod tests {
         fn step(&mut self, _action: &[f32]) -> Result<Step, EnvError> {
             let reward = self.rewards[self.t % self.rewards.len()];
             self.t += 1;
-            Ok(Step::continuing(self.observation(), reward, 0))
+            let mut step = Step::continuing(self.observation(), reward, 0);
+            // Every step exposed to risk, so that wrappers' sums of `risk_steps` are visible.
+            step.info.risk_steps = 1;
+            Ok(step)
         }
         fn action_spec(&self) -> ActionSpec {
             ActionSpec { dim: 1 }
@@ -260,6 +263,7 @@ mod tests {
         let s = env.step(&[0.0]).expect("step");
         assert_eq!(s.reward, 6.0);
         assert_eq!(s.info.reward_clean, 6.0);
+        assert_eq!(s.info.risk_steps, 3, "one per repeated step");
         assert_eq!(s.obs.state, vec![3.0]);
         let s = env.step(&[0.0]).expect("step");
         assert_eq!(s.reward, 4.0 + 5.0 + 1.0);
