@@ -5,6 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
+use plotters::coord::Shift;
 use plotters::prelude::*;
 
 /// Errors of drawing or writing a chart; each names the file.
@@ -68,15 +69,7 @@ pub fn histogram_png(
             ),
         });
     }
-    let (w, h) = CHART_SIZE;
-    let mut rgb = vec![0u8; (w * h * 3) as usize];
-    let draw = |message: String| PlotError::Draw {
-        path: path.to_path_buf(),
-        message,
-    };
-    {
-        let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| draw(e.to_string()))?;
+    render_png(path, CHART_SIZE, |root| {
         let (mut lo, mut hi) = (edges[0], edges[edges.len() - 1]);
         for m in markers {
             lo = lo.min(m.x);
@@ -87,20 +80,20 @@ pub fn histogram_png(
         }
         let pad = 0.02 * (hi - lo);
         let top = counts.iter().copied().max().unwrap_or(1).max(1) as f64 * 1.1;
-        let mut chart = ChartBuilder::on(&root)
+        let mut chart = ChartBuilder::on(root)
             .caption(title, ("sans-serif", 22))
             .margin(12)
             .x_label_area_size(40)
             .y_label_area_size(56)
             .build_cartesian_2d((lo - pad)..(hi + pad), 0.0..top)
-            .map_err(|e| draw(e.to_string()))?;
+            .map_err(|e| e.to_string())?;
         chart
             .configure_mesh()
             .x_desc(x_label)
             .y_desc("count")
             .disable_x_mesh()
             .draw()
-            .map_err(|e| draw(e.to_string()))?;
+            .map_err(|e| e.to_string())?;
         chart
             .draw_series(counts.iter().enumerate().map(|(i, &c)| {
                 Rectangle::new(
@@ -108,7 +101,7 @@ pub fn histogram_png(
                     BLUE.mix(0.55).filled(),
                 )
             }))
-            .map_err(|e| draw(e.to_string()))?;
+            .map_err(|e| e.to_string())?;
         let palette = [RED, GREEN, MAGENTA, BLACK];
         for (i, m) in markers.iter().enumerate() {
             let color = palette[i % palette.len()];
@@ -117,7 +110,7 @@ pub fn histogram_png(
                     [(m.x, 0.0), (m.x, top)],
                     color.stroke_width(2),
                 ))
-                .map_err(|e| draw(e.to_string()))?
+                .map_err(|e| e.to_string())?
                 .label(format!("{} = {:.3}", m.label, m.x))
                 .legend(move |(x, y)| {
                     PathElement::new([(x, y), (x + 18, y)], color.stroke_width(2))
@@ -129,11 +122,10 @@ pub fn histogram_png(
                 .background_style(WHITE.mix(0.85))
                 .border_style(BLACK)
                 .draw()
-                .map_err(|e| draw(e.to_string()))?;
+                .map_err(|e| e.to_string())?;
         }
-        root.present().map_err(|e| draw(e.to_string()))?;
-    }
-    write_png(path, w, h, &rgb)
+        Ok(())
+    })
 }
 
 /// A filled disk drawn under the paths of [`paths_png`] (e.g. a task's risky region or goal).
@@ -164,27 +156,19 @@ pub fn paths_png(
             what: "no path points to draw (or an empty square)".into(),
         });
     }
-    let (w, h) = (560u32, 560u32);
-    let mut rgb = vec![0u8; (w * h * 3) as usize];
-    let draw = |message: String| PlotError::Draw {
-        path: path.to_path_buf(),
-        message,
-    };
-    {
-        let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| draw(e.to_string()))?;
-        let mut chart = ChartBuilder::on(&root)
+    render_png(path, (560u32, 560u32), |root| {
+        let mut chart = ChartBuilder::on(root)
             .caption(title, ("sans-serif", 20))
             .margin(12)
             .x_label_area_size(32)
             .y_label_area_size(40)
             .build_cartesian_2d(lo..hi, lo..hi)
-            .map_err(|e| draw(e.to_string()))?;
+            .map_err(|e| e.to_string())?;
         chart
             .configure_mesh()
             .disable_mesh()
             .draw()
-            .map_err(|e| draw(e.to_string()))?;
+            .map_err(|e| e.to_string())?;
         for d in disks {
             let color = RGBColor(d.rgb[0], d.rgb[1], d.rgb[2]);
             // A disk as a filled polygon, so that its radius is in plot units on both axes.
@@ -202,7 +186,7 @@ pub fn paths_png(
                     ring,
                     color.mix(0.35).filled(),
                 )))
-                .map_err(|e| draw(e.to_string()))?
+                .map_err(|e| e.to_string())?
                 .label(d.label.clone())
                 .legend(move |(x, y)| {
                     Rectangle::new([(x, y - 5), (x + 14, y + 5)], color.filled())
@@ -214,11 +198,11 @@ pub fn paths_png(
                     p.iter().copied(),
                     BLUE.mix(0.5).stroke_width(1),
                 ))
-                .map_err(|e| draw(e.to_string()))?;
+                .map_err(|e| e.to_string())?;
             if let Some(&start) = p.first() {
                 chart
                     .draw_series(std::iter::once(Circle::new(start, 3, BLACK.filled())))
-                    .map_err(|e| draw(e.to_string()))?;
+                    .map_err(|e| e.to_string())?;
             }
         }
         if !disks.is_empty() {
@@ -228,9 +212,30 @@ pub fn paths_png(
                 .background_style(WHITE.mix(0.85))
                 .border_style(BLACK)
                 .draw()
-                .map_err(|e| draw(e.to_string()))?;
+                .map_err(|e| e.to_string())?;
         }
-        root.present().map_err(|e| draw(e.to_string()))?;
+        Ok(())
+    })
+}
+
+/// Draw with `paint` into an in-memory white bitmap of `size`, then write it as a PNG at `path`, so a
+/// failed drawing never leaves a partial file. `paint` reports plotters' errors as strings.
+fn render_png(
+    path: &Path,
+    (w, h): (u32, u32),
+    paint: impl FnOnce(&DrawingArea<BitMapBackend<'_>, Shift>) -> Result<(), String>,
+) -> Result<(), PlotError> {
+    let mut rgb = vec![0u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
+        root.fill(&WHITE)
+            .map_err(|e| e.to_string())
+            .and_then(|()| paint(&root))
+            .and_then(|()| root.present().map_err(|e| e.to_string()))
+            .map_err(|message| PlotError::Draw {
+                path: path.to_path_buf(),
+                message,
+            })?;
     }
     write_png(path, w, h, &rgb)
 }
