@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use std::sync::Mutex;
 
 use lodac_algos::lodac::{
-    FractionKind, Fractions, LodacConfig, LodacLearner, actor_objective, lagrange_loss,
+    CqlPushUp, FractionKind, Fractions, LodacConfig, LodacLearner, actor_objective, lagrange_loss,
     quantile_fractions, risk_weights,
 };
 use lodac_algos::{LatentAgent, Metric, ReplayBuffer};
@@ -231,6 +231,65 @@ fn cql_keeps_out_of_data_actions_below_data_actions() {
         "alpha' {} did not grow from {}",
         metric(&m, "cql_alpha"),
         metric(&first, "cql_alpha")
+    );
+}
+
+/// Mean quantile value of `agent` at state `z` over `actions` (8 evenly spaced fractions).
+fn mean_q_at(agent: &LodacLearner, z: [f32; 2], actions: &[f32]) -> f32 {
+    let taus: Vec<f32> = (0..8).map(|i| (i as f32 + 0.5) / 8.0).collect();
+    let q = agent.quantiles(&z, 1, actions, &taus);
+    q.iter().sum::<f32>() / q.len() as f32
+}
+
+#[test]
+fn cql_push_up_real_is_conservative_on_synthetic_states_and_batch_is_not() {
+    // B_latent at state 0, B_synthetic at state 1 (a state only the model visits), the same actions
+    // in [-0.2, 0.2] and reward 1 in both. With push-up on every row (eq. 8 as written) the synthetic
+    // rows count as data, so both states end up alike; with push-up on the real rows only (COMBO),
+    // state 1 is only ever pushed down.
+    let make = |state: [f32; 2], seed: u64| {
+        let mut rng = SeedTree::new(seed).child("data").rng();
+        let mut b = ReplayBuffer::new(2, 1, 1024);
+        for _ in 0..1024 {
+            let a = rng.random::<f32>() * 0.4 - 0.2;
+            b.push(&state, &[a], 1.0, &state, true);
+        }
+        b
+    };
+    let (real, synthetic) = (make(STATES[0], 5), make(STATES[1], 6));
+    let run = |push_up: CqlPushUp| {
+        let config = LodacConfig {
+            cql_weight: 5.0,
+            cql_lagrange: false,
+            cql_push_up: push_up,
+            ..debug_config()
+        };
+        let mut agent = learner(&config, 5);
+        let mut rng = SeedTree::new(7).child("batches").rng();
+        for _ in 0..300 {
+            let (r, s) = (real.sample(32, &mut rng), synthetic.sample(32, &mut rng));
+            agent.update(&r, &s);
+        }
+        let acts = [-0.15, 0.0, 0.15];
+        (mean_q_at(&agent, STATES[0], &acts), mean_q_at(&agent, STATES[1], &acts))
+    };
+    let (batch_real, batch_synth) = run(CqlPushUp::Batch);
+    let (real_real, real_synth) = run(CqlPushUp::Real);
+    eprintln!(
+        "push-up batch: Q real {batch_real}, synthetic {batch_synth}; push-up real: Q real {real_real}, synthetic {real_synth}"
+    );
+    assert!(
+        (batch_real - batch_synth).abs() < 0.3,
+        "push-up batch: Q at the real state {batch_real} and the synthetic one {batch_synth} differ"
+    );
+    assert!(
+        real_synth < real_real - 0.5,
+        "push-up real: Q at the synthetic state {real_synth} not below the real one {real_real} - 0.5"
+    );
+    // At the real state it is plain CQL: the data actions keep about their true value 1.
+    assert!(
+        (real_real - 1.0).abs() < 0.5,
+        "push-up real: Q at the real state {real_real} is not near its value 1"
     );
 }
 

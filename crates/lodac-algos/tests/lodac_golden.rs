@@ -104,6 +104,16 @@ fn cql_gap_penalty_and_lagrange_match_numpy() {
         t(&g["q_data"], &device),
     );
     close("gap", &host(gap.clone()), &data(&g["gap"]), 1e-5);
+    // cql_push_up = "real": the push-up over the first rows only (the B_latent half of a batch).
+    let rows = g["real_rows"].as_u64().expect("real_rows") as usize;
+    let q_data = t::<3>(&g["q_data"], &device);
+    let [k, _, n] = q_data.dims();
+    let gap_real = cql_gap(
+        t(&g["q_cql"], &device),
+        t(&g["log_density"], &device),
+        q_data.slice([0..k, 0..rows, 0..n]),
+    );
+    close("gap (real rows)", &host(gap_real), &data(&g["gap_real"]), 1e-5);
     let (weight, threshold) = (num(&g["weight"]), num(&g["threshold"]));
     let alpha = Tensor::<1>::from_floats([num(&g["alpha_prime"]) as f32], &device);
     let penalty = cql_penalty(gap.clone(), alpha, weight, threshold);

@@ -19,6 +19,24 @@ pub enum FractionKind {
     Uniform,
 }
 
+/// Which rows of a batch the CQL term pushes **up** (its `E_{(z,a)}[Q(eta, z, a)]` part); the
+/// log-sum-exp push-down runs over every row either way.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum CqlPushUp {
+    /// Every row of the batch, `B = B_latent ∪ B_synthetic`: eq. 8 as the paper writes it. On the
+    /// synthetic rows the "data" action is the policy's own rollout action, so those rows are not
+    /// pushed down on balance.
+    #[default]
+    Batch,
+    /// Only the `B_latent` rows (the first `batch_real`): COMBO's regulariser (push down on model
+    /// states, up on dataset state-actions; ANCHORS.md section 5), which also makes the critic
+    /// conservative on states the world model invents. The push-up is summed over those rows and
+    /// divided by the whole batch, so a `B_latent` row gets plain CQL and a `B_synthetic` row only
+    /// the push-down ([`super::cql_gap`]).
+    Real,
+}
+
 /// LODAC's actor-critic in latent space. The critic predicts quantiles of the **return** (see the
 /// module docs of [`crate::lodac`]). Naming of the two CQL constants: the paper's App. C writes the
 /// Lagrange objective as `alpha' * (omega * gap - zeta)`, so its `omega` is the **scale** and its
@@ -106,6 +124,9 @@ pub struct LodacConfig {
     /// `lagrange_thresh`: 10).
     #[schemars(range(min = -1000000.0, max = 1000000.0))]
     pub cql_threshold: f64,
+    /// Which rows the CQL term pushes up: `batch` (eq. 8 as written) or `real` (`B_latent` only, as
+    /// COMBO).
+    pub cql_push_up: CqlPushUp,
     /// Learn the Lagrange multiplier `alpha' >= 0` (CODAC with `lagrange_thresh >= 0`); if false,
     /// `alpha'` stays at `cql_alpha`.
     pub cql_lagrange: bool,
@@ -154,6 +175,7 @@ impl Default for LodacConfig {
             cql_next_policy_actions: 10,
             cql_weight: 10.0,
             cql_threshold: 10.0,
+            cql_push_up: CqlPushUp::Batch,
             cql_lagrange: true,
             cql_alpha: 1.0,
             cql_alpha_lr: 3e-4,

@@ -64,15 +64,24 @@ pub fn quantile_huber_loss(
 /// the constant `-ln(L)`, which the Lagrange threshold absorbs and no gradient sees.
 ///
 /// # Shapes
-/// - `q_cql`: `[K, B, L]`; `log_density`: `[B, L]`; `q_data`: `[K, B, N]` (the data action, all
-///   fractions)
+/// - `q_cql`: `[K, B, L]`; `log_density`: `[B, L]`; `q_data`: `[K, B', N]` (the data action, all
+///   fractions, at the `B' <= B` push-up rows: all `B`, or the first `batch_real` of them; the
+///   push-up is their sum over `B N`, so with `B' = B` it is the mean)
 /// - returns: `[K]`
 pub fn cql_gap(q_cql: Tensor<3>, log_density: Tensor<2>, q_data: Tensor<3>) -> Tensor<1> {
     let [k, b, l] = q_cql.dims();
-    let [_, _, n] = q_data.dims();
+    let [_, b_up, n] = q_data.dims();
     let lse = logsumexp(q_cql - log_density.reshape([1, b, l]), 2); // [K, B, 1]
     let push_down = lse.reshape([k, b]).mean_dim(1).reshape([k]);
-    let push_up = q_data.reshape([k, b * n]).mean_dim(1).reshape([k]);
+    // A sum over the push-up rows divided by all `B` rows: each push-up row then carries the weight of
+    // its own log-sum-exp (plain CQL there), and the other rows are only pushed down. (Dividing by
+    // `B'` instead would weigh the push-up twice as much as the push-down on the B_latent half, and
+    // inflate Q there without bound but for the TD loss.)
+    let push_up = q_data
+        .reshape([k, b_up * n])
+        .sum_dim(1)
+        .reshape([k])
+        .div_scalar((b * n) as f32);
     push_down - push_up
 }
 

@@ -43,7 +43,7 @@ pub mod learner;
 pub mod loss;
 pub mod update;
 
-pub use config::{FractionKind, LodacConfig};
+pub use config::{CqlPushUp, FractionKind, LodacConfig};
 pub use fractions::{Fractions, quantile_fractions, random_partition};
 pub use learner::LodacLearner;
 pub use loss::{

@@ -10,7 +10,7 @@ use lodac_nn::{
 use rand::RngExt;
 use rand::rngs::ChaCha8Rng;
 
-use super::config::LodacConfig;
+use super::config::{CqlPushUp, LodacConfig};
 use super::fractions::quantile_fractions;
 use super::loss::{
     LN_HALF, actor_objective, cql_gap, cql_penalty, lagrange_loss, quantile_huber_loss,
@@ -137,7 +137,8 @@ fn policy_actions(
 
 /// One critic step: distributional target from the target critics at `a' ~ pi(.|z')` (the current
 /// policy; CODAC uses a Polyak target policy), quantile Huber loss of both critics, plus the CQL
-/// penalty (if `config.cql_enabled()`), then the Lagrange step of `alpha'` (if `config.cql_lagrange`).
+/// penalty (if `config.cql_enabled()`; with [`CqlPushUp::Real`] the first `config.batch_real` rows
+/// of `batch` are taken as the `B_latent` rows), then the Lagrange step of `alpha'` (if `config.cql_lagrange`).
 /// Randomness, in order: `N` and `N'` fractions per row, the next-action noise, then (CQL) the
 /// fraction column, uniform actions, policy noise at `z`, policy noise at `z'`.
 pub fn update_critic(
@@ -220,7 +221,12 @@ pub fn update_critic(
             .critic
             .forward(batch.obs.clone(), actions, tau_m)
             .reshape([2, b, l]);
-        let gap = cql_gap(q_cql, log_density, q.clone());
+        // The push-up rows: all, or the B_latent half (the learner puts its rows first).
+        let q_up = match config.cql_push_up {
+            CqlPushUp::Batch => q.clone(),
+            CqlPushUp::Real => q.clone().slice([0..2, 0..config.batch_real.min(b), 0..n]),
+        };
+        let gap = cql_gap(q_cql, log_density, q_up);
         let penalty = cql_penalty(
             gap.clone(),
             alpha_prime.clone(),
