@@ -328,3 +328,78 @@ fn open_loop_latents_and_rollouts_have_the_documented_shapes() {
     let pen = ro.penalized_reward(5.0);
     assert!((pen[0] - (ro.reward[0] - 5.0 * ro.penalty[0])).abs() < 1e-6);
 }
+
+#[test]
+fn learned_reward_std_fits_a_noisy_reward_and_rollouts_sample_it() {
+    use lodac_algos::world_model::RewardStd;
+    use rand::RngExt;
+    let device = default_device();
+    let mut cfg = WorldModelConfig::debug();
+    cfg.lr = 3e-3;
+    cfg.reward_std = RewardStd::Learned;
+    // Rewards 0.5 + 2 u with u uniform on [-sqrt 3, sqrt 3] (mean 0.5, std 2), drawn afresh for every
+    // step: noise no feature can predict (or memorise), so the std head must learn about 2 (it starts
+    // near softplus(0) + 0.1 = 0.79).
+    let mut data = batch(cfg.batch, cfg.seq_len);
+    let mut noise = SeedTree::new(9).child("noise").rng();
+    let root3 = 3f32.sqrt();
+    let mut l = learner(cfg.clone(), data.action_dim, 4, &device);
+    let mut rng = SeedTree::new(4).child("train").rng();
+    for _ in 0..200 {
+        for r in data.reward.iter_mut() {
+            *r = 0.5 + 2.0 * noise.random_range(-root3..root3);
+        }
+        l.train_step(&data, &mut rng).expect("step");
+    }
+    let lat = encode_sequences(l.model(), &data, &mut rng, &device);
+    let f = cfg.deter + cfg.stoch;
+    let n = lat.feat.len() / f;
+    let feat = Tensor::<2>::from_data(TensorData::new(lat.feat.clone(), [n, f]), &device);
+    let std_of = |feat: Tensor<2>| -> Vec<f32> {
+        let s = l.model().reward_std(feat).expect("a learned std head");
+        s.into_data().to_vec::<f32>().expect("f32")
+    };
+    let stds = std_of(feat);
+    let mean_std = stds.iter().sum::<f32>() / stds.len() as f32;
+    eprintln!("learned reward std on the data: mean {mean_std}");
+    assert!(
+        (1.5..2.5).contains(&mean_std),
+        "learned reward std {mean_std}, the noise's is 2"
+    );
+    assert!(stds.iter().all(|&s| s >= 0.1), "std below its floor 0.1");
+
+    // Rollouts sample r ~ N(mean(feat'), std(feat')^2): the standardised residuals are about N(0, 1).
+    let (d0, s0) = start_states(&lat, &device);
+    let a = data.action_dim;
+    let horizon = 25;
+    let ro = imagine(
+        l.model(),
+        d0,
+        s0,
+        horizon,
+        |_, feat: Tensor<2>| Tensor::<2>::zeros([feat.dims()[0], a], &feat.device()),
+        &mut rng,
+    );
+    let next = Tensor::<2>::from_data(
+        TensorData::new(ro.feat[n * f..].to_vec(), [horizon * n, f]),
+        &device,
+    );
+    let mean: Vec<f32> = l
+        .model()
+        .reward_mean(next.clone())
+        .into_data()
+        .to_vec()
+        .expect("f32");
+    let std = std_of(next);
+    let z: Vec<f32> = (0..horizon * n)
+        .map(|i| (ro.reward[i] - mean[i]) / std[i])
+        .collect();
+    let zm = z.iter().sum::<f32>() / z.len() as f32;
+    let zs = (z.iter().map(|v| (v - zm) * (v - zm)).sum::<f32>() / z.len() as f32).sqrt();
+    eprintln!("standardised rollout residuals ({} samples): mean {zm}, std {zs}", z.len());
+    assert!(zm.abs() < 0.2 && (0.8..1.2).contains(&zs), "residuals mean {zm}, std {zs}");
+
+    // A unit-variance model's rollouts use the mean itself.
+    let unit = learner(WorldModelConfig::debug(), a, 4, &device);
+    assert!(unit.model().reward_std(Tensor::<2>::zeros([1, f], &device)).is_none());
+}

@@ -61,6 +61,7 @@ fn elbo_and_gradient_match_torch() {
         heads: u(&c["heads"]),
         depth: u(&c["depth"]),
         min_std: c["min_std"].as_f64().expect("min_std"),
+        learned_reward_std: false,
     };
     let device = default_device();
     // Load the torch weights through the checkpoint format (names and shapes checked by the loader).

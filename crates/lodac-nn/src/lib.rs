@@ -96,4 +96,4 @@ pub use ops::logsumexp;
 pub use optim::{Adam, AdamConfig, GradNorm, GradientsParams, clip_grad_norm, global_grad_norm};
 pub use polyak::{polyak_update, target_network};
 pub use rssm::{EnsembleHeads, LatentSeq, Rssm, RssmConfig};
-pub use world_model::{WorldModel, WorldModelNetConfig};
+pub use world_model::{REWARD_MIN_STD, WorldModel, WorldModelNetConfig};

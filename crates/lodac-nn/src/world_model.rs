@@ -24,7 +24,13 @@ pub struct WorldModelNetConfig {
     pub depth: usize,
     /// Minimum std (LOMPO 0.1).
     pub min_std: f64,
+    /// Learn the reward's standard deviation with a second head (`sigma(feat) = softplus(raw) +`
+    /// [`REWARD_MIN_STD`]); `false`: LOMPO's unit variance.
+    pub learned_reward_std: bool,
 }
+
+/// Floor of a learned reward standard deviation (the latents' `min_std` of LOMPO / Dreamer).
+pub const REWARD_MIN_STD: f64 = 0.1;
 
 impl WorldModelNetConfig {
     /// Feature size `D + S`.
@@ -56,11 +62,18 @@ impl WorldModelNetConfig {
             depth: self.depth,
         }
         .init(device);
+        // Built last, so that a model without it draws the same parameters as before.
+        let reward_std = self.learned_reward_std.then(|| {
+            MlpConfig::new(self.feature_size(), [self.hidden, self.hidden], 1)
+                .with_activation(Activation::Elu)
+                .init(device)
+        });
         WorldModel {
             encoder,
             rssm,
             reward,
             decoder,
+            reward_std,
         }
     }
 }
@@ -68,7 +81,8 @@ impl WorldModelNetConfig {
 /// The world model's networks.
 ///
 /// Checkpoint names are prefixed by field: `encoder.convs.{i}.*`, `rssm.*` (see [`Rssm`]),
-/// `reward.*` (see [`Mlp`]), `decoder.*` (see [`ConvDecoder`]).
+/// `reward.*` (see [`Mlp`]), `decoder.*` (see [`ConvDecoder`]), and with a learned reward std
+/// `reward_std.*`.
 #[derive(Module, Debug)]
 pub struct WorldModel {
     /// Image to embedding.
@@ -79,6 +93,8 @@ pub struct WorldModel {
     pub reward: Mlp,
     /// Feature to image mean (unit-variance Gaussian).
     pub decoder: ConvDecoder,
+    /// Feature to the raw reward std (`None`: unit variance).
+    pub reward_std: Option<Mlp>,
 }
 
 impl WorldModel {
@@ -89,6 +105,18 @@ impl WorldModel {
     /// - returns: `[..]` with the last axis kept as size 1: `[.., 1]`
     pub fn reward_mean<const R: usize>(&self, feat: Tensor<R>) -> Tensor<R> {
         self.reward.forward(feat)
+    }
+
+    /// Predicted reward standard deviations, `softplus(raw) + REWARD_MIN_STD`; `None` for a model with
+    /// LOMPO's unit-variance reward.
+    ///
+    /// # Shapes
+    /// - `feat`: `[.., D + S]`
+    /// - returns: `[.., 1]`
+    pub fn reward_std<const R: usize>(&self, feat: Tensor<R>) -> Option<Tensor<R>> {
+        self.reward_std.as_ref().map(|head| {
+            crate::burn::tensor::activation::softplus(head.forward(feat), 1.0).add_scalar(REWARD_MIN_STD)
+        })
     }
 
     /// Number of scalar parameters.

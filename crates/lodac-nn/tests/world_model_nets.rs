@@ -14,6 +14,7 @@ fn tiny() -> WorldModelNetConfig {
         heads: 2,
         depth: 2,
         min_std: 0.1,
+        learned_reward_std: false,
     }
 }
 

@@ -5,6 +5,17 @@ use serde::{Deserialize, Serialize};
 
 use lodac_nn::{AdamConfig, WorldModelNetConfig};
 
+/// The likelihood of the world model's reward head.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum RewardStd {
+    /// `Normal(mean, 1)` (LOMPO; ANCHORS.md section 1.3); rollouts use the mean.
+    #[default]
+    Unit,
+    /// `Normal(mean, std(feat)^2)` with a learned std head; rollouts sample from it.
+    Learned,
+}
+
 /// The world model (LOMPO's latent model, ANCHORS.md section 1; eq. 7 of the paper).
 ///
 /// Presets (constructors; defaults are [`WorldModelConfig::paper`]):
@@ -43,6 +54,11 @@ pub struct WorldModelConfig {
     /// Conv depth d: encoder channels d, 2d, 4d, 8d. LOMPO `cnn_depth` 32 (ANCHORS.md section 1.1).
     #[schemars(range(min = 1, max = 256))]
     pub depth: usize,
+    /// The reward head's likelihood: `unit` (LOMPO's `Normal(mean, 1)`: the rollouts' rewards are
+    /// the predicted means) or `learned` (a second head predicts the std, trained by the same
+    /// log-likelihood of eq. 7; the rollouts then **sample** `r ~ N(mean, std^2)`, Algorithm 1's
+    /// `r_t ~ r_theta`, so the synthetic rewards keep the spread of a stochastic reward).
+    pub reward_std: RewardStd,
     /// Added to softplus for every latent std. LOMPO / Dreamer 0.1 (LOMPO models.py; ANCHORS.md 1.2).
     #[schemars(range(min = 0.0, max = 10.0))]
     pub min_std: f64,
@@ -100,6 +116,7 @@ impl WorldModelConfig {
             hidden: 256,
             heads: 7,
             depth: 32,
+            reward_std: RewardStd::Unit,
             min_std: 0.1,
             kl_scale: 1.0,
             free_nats: 0.0,
@@ -160,6 +177,7 @@ impl WorldModelConfig {
             heads: self.heads,
             depth: self.depth,
             min_std: self.min_std,
+            learned_reward_std: self.reward_std == RewardStd::Learned,
         }
     }
 

@@ -96,7 +96,8 @@ pub fn encode_with_noise(
 ///
 /// Step `h = 0 .. L - 1`: `action[h] = policy(h, feat[h])`; `h' = GRU(...)`; every prior head `k` gives
 /// `p_k(s | h')`; one head, drawn per step for the whole batch, samples `s'`; `reward[h] =
-/// reward_head(feat[h + 1])` (the reward predicted from the *next* feature); `penalty[h] = std_k log
+/// reward_head(feat[h + 1])` (the reward predicted from the *next* feature; with a learned reward std
+/// a sample `mean + std * eps`, Algorithm 1's `r_t ~ r_theta`); `penalty[h] = std_k log
 /// p_k(s')` (population std over the `K` heads, TF's `reduce_std`; ANCHORS.md section 1.5).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Rollout {
@@ -112,7 +113,8 @@ pub struct Rollout {
     pub feat: Vec<f32>,
     /// `[L, N, A]`.
     pub action: Vec<f32>,
-    /// `[L, N]`: the reward head's mean at `feat[h + 1]`.
+    /// `[L, N]`: the reward head's mean at `feat[h + 1]`, or a sample of its Gaussian when the model
+    /// learns the reward std.
     pub reward: Vec<f32>,
     /// `[L, N]`: the std over the `K` heads of `log p_k(s_{h+1})`.
     pub penalty: Vec<f32>,
@@ -204,7 +206,13 @@ where
         let centred = logp.clone() - logp.mean_dim(0);
         let penalty = centred.square().mean_dim(0).sqrt().reshape([n]);
         feat = Tensor::cat(vec![deter.clone(), stoch.clone()], 1);
-        let reward = model.reward_mean(feat.clone()).reshape([n]);
+        let mut reward = model.reward_mean(feat.clone());
+        if let Some(std) = model.reward_std(feat.clone()) {
+            // Drawn after the latent's noise, and only for such models: unit-variance models keep
+            // their random stream.
+            reward = reward + std * normal_tensor(rng, n, 1, &device);
+        }
+        let reward = reward.reshape([n]);
         feats.push(host(feat.clone()));
         actions.extend(host(action));
         rewards.extend(host(reward));

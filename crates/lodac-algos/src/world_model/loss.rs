@@ -6,7 +6,8 @@
 //! ```text
 //! L = kl_scale * max(mean_{b,t} KL(q(s_t | h_t, e_t) || p_{k_t}(s_t | h_t)), free_nats)
 //!     - mean_{b,t} log N(o_t; decoder(feat_t), I)          (summed over the 64 x 64 x 3 pixels)
-//!     - mean_{b,t} log N(r_t; reward(feat_t), 1)
+//!     - mean_{b,t} log N(r_t; reward(feat_t), 1)     (or N(r_t; reward(feat_t), std(feat_t)^2) with
+//!                                                     `reward_std = "learned"`)
 //! ```
 //!
 //! with `feat_t = [h_t, s_t]`, `s_t` the posterior sample and `k_t` the prior head drawn for step `t`
@@ -17,8 +18,8 @@
 use rand::{Rng, RngExt};
 
 use lodac_nn::{
-    Device, LatentSeq, Tensor, TensorData, WorldModel, gaussian_kl, images_to_tensor,
-    standard_normal, unit_gaussian_log_prob,
+    Device, LatentSeq, Tensor, TensorData, WorldModel, gaussian_kl, gaussian_log_prob,
+    images_to_tensor, standard_normal, unit_gaussian_log_prob,
 };
 
 /// A batch of `B` sequences of `T` rows for the world model, flat and row-major (the fields of
@@ -283,9 +284,13 @@ pub fn elbo(
     )
     .mean()
     .reshape([1]);
-    let reward_ll = unit_gaussian_log_prob(batch.rewards(device), model.reward_mean(feat))
-        .mean()
-        .reshape([1]);
+    let rewards = batch.rewards(device);
+    let reward_ll = match model.reward_std(feat.clone()) {
+        Some(std) => gaussian_log_prob(rewards, model.reward_mean(feat), std),
+        None => unit_gaussian_log_prob(rewards, model.reward_mean(feat)),
+    }
+    .mean()
+    .reshape([1]);
     let (kl_loss, kl_mean) = kl_term(
         post.mean.clone(),
         post.std.clone(),

@@ -21,7 +21,7 @@ mod latent;
 mod learner;
 mod loss;
 
-pub use config::WorldModelConfig;
+pub use config::{RewardStd, WorldModelConfig};
 pub use data::env_batch;
 pub use held_out::{HeldOutErrors, held_out_errors};
 pub use latent::{
