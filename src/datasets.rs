@@ -56,8 +56,8 @@ pub enum GeneratorPolicy {
     /// The task's scripted policy (point_mass_risky: the safe detour; cartpole_swingup: swing up;
     /// walker_walk: stand).
     Scripted,
-    /// The task's scripted variants in turn, one per episode, with uniform action noise in
-    /// `[-0.3, 0.3]` for coverage (point_mass_risky: the risky straight path and the safe detour, so
+    /// The task's scripted variants in turn, one per episode, with temporally correlated action noise
+    /// (AR(1), correlation 0.9, std about 0.35) for coverage (point_mass_risky: the risky straight path and the safe detour, so
     /// an offline agent has both to choose from; see `lodac_envs::scripted_variants`).
     Mixed,
 }
@@ -437,6 +437,19 @@ fn run_env(meta: &serde_json::Value, ours: &EnvConfig, what: &str) -> anyhow::Re
     Ok(env)
 }
 
+/// Lag-one correlation of the action noise of `mixed` datasets: an AR(1) process
+/// `n_t = c n_{t-1} + k u_t`, `u_t ~ U[-1, 1]`, per action dimension, starting at 0.
+///
+/// Why correlated: on a strongly damped task (point_mass_risky) independent noise averages out within the
+/// velocity's time constant, so the episodes stay within a few pixels of the two scripted paths and the
+/// world model never sees the states next to them. Offline agents then drove into those unseen states
+/// (the arena's corners), where the model's rewards are guesses. With a correlation time of about 10
+/// steps the paths spread over a band about 0.2 wide.
+const MIXED_NOISE_CORRELATION: f32 = 0.9;
+/// Innovation scale `k` of the AR(1) noise: stationary std `k sqrt(1/3) / sqrt(1 - c^2)`, about 0.35
+/// (the same std as the `U[-0.6, 0.6]` draw of one step).
+const MIXED_NOISE_INNOVATION: f32 = 0.26;
+
 /// One action of `actor` for `obs`, sampled from the tanh-Gaussian with host-side `noise` (`[1, A]`).
 fn sampled_action(
     actor: &TanhGaussianActor,
@@ -505,13 +518,17 @@ pub fn make_dataset(opts: &MakeDatasetOptions) -> anyhow::Result<DatasetSummary>
                         |i| -> Policy {
                             let (_, variant) = variants[(i as usize) % variants.len()];
                             let mut rng = data_seeds.child("policy").index(i).rng();
+                            let mut noise = vec![0.0f32; action_dim];
                             Box::new(move |obs: &lodac_envs::Observation| {
+                                for n in noise.iter_mut() {
+                                    *n = MIXED_NOISE_CORRELATION * *n
+                                        + MIXED_NOISE_INNOVATION
+                                            * rand::RngExt::random_range(&mut rng, -1.0f32..=1.0);
+                                }
                                 variant(obs)
                                     .into_iter()
-                                    .map(|a| {
-                                        (a + rand::RngExt::random_range(&mut rng, -0.3f32..=0.3))
-                                            .clamp(-1.0, 1.0)
-                                    })
+                                    .zip(&noise)
+                                    .map(|(a, n)| (a + n).clamp(-1.0, 1.0))
                                     .collect()
                             })
                         },

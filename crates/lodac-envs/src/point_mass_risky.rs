@@ -4,10 +4,11 @@
 //! # Task
 //! - **Arena**: the square `[-1, 1]^2`, seen from above; walls stop the mass (the velocity component into a
 //!   wall is zeroed).
-//! - **Dynamics**: force-controlled, linearly damped, unit mass, semi-implicit Euler with
+//! - **Dynamics**: force-controlled, strongly damped, unit mass, semi-implicit Euler with
 //!   `dt = `[`DT`]: `v += dt * (`[`ACCEL`]` * a - `[`DAMPING`]` * v)`, then `p += dt * v`. The action
 //!   `a in [-1, 1]^2` is the force; the top speed is `ACCEL / DAMPING = 1.33`, so the straight path
-//!   takes about 30 steps.
+//!   takes about 25 steps. The velocity relaxes to `ACCEL / DAMPING * a` with a time constant of
+//!   `1 / DAMPING`, about 3 steps, so the mass stops about 0.2 after the force goes to zero.
 //! - **Start**: `(-0.7, 0)` plus a uniform jitter of `±`[`START_JITTER`] per coordinate, at rest.
 //!   **Goal**: `(0.7, 0)`. **Risky region**: the disk of radius [`RISK_RADIUS`] at the origin, right
 //!   on the straight line between them.
@@ -21,18 +22,29 @@
 //!   the reset seed, so pixels depend on positions only.
 //!
 //! # Why these numbers
-//! The penalty is rare and large, so that the risky shortcut wins on average but loses in the lower tail:
-//! about a quarter of the straight episodes are hit, each by at least 15, which is what CVaR_0.7 (the
-//! worst 30%) sees. (A first version with a penalty of 6 at probability 0.05 had the same mean cost but a
-//! CVaR gap of only 2.7; the rarer, larger penalty makes the gap 5.9 while the mean still favours the
-//! shortcut by 2.8.)
+//! The penalty is occasional and large, so that the risky shortcut wins on average but loses in the
+//! lower tail: a straight episode spends about 15 steps in the disk and is hit 0.76 times on average
+//! (about half of them not at all, one in six twice or more), and CVaR_0.7 (the worst 30%) sees the
+//! multiple hits. The mean favours the shortcut by 2.6 and CVaR_0.7 the detour by 6.8.
+//!
+//! The per-step probability is 5% rather than rarer: a quantile critic with `N` fractions places its
+//! lowest at about `1 / (2N)` (3% for `N = 16`), so a per-step tail much rarer than that is invisible
+//! to it and a CVaR actor cannot avoid what its critic does not see.
+//!
+//! A first version (damping 1.5, acceleration 2, a disk of radius 0.35, a penalty of 15 with
+//! probability 0.02) had a weakly damped mass that coasted about 0.9 after the force stopped.
+//! Offline agents trained on its pixels reached the goal region but overshot it, which cost them
+//! 10-20 return points, more than the region did, so the CVaR_0.7 of their returns measured braking,
+//! not risk (docs/algorithms/lodac.md). With the strong damping the mass goes where the force points
+//! and stops when it stops, so a policy that reads positions from pixels can stop at the goal.
+//!
 //! Measured with the two scripted policies of this module over 1000 episodes each (reset seeds
 //! `SeedTree::new(0).child("env").index(i)`, test `scripted_policies_order_mean_and_cvar`):
 //!
 //! | policy                  | mean return | CVaR_0.7 (mean of worst 30%) | penalties per episode |
 //! |-------------------------|-------------|------------------------------|-----------------------|
-//! | [`straight_policy`]     | 82.01       | 72.85                        | 0.26 (about 13 steps in the region) |
-//! | [`detour_policy`]       | 79.22       | 78.77                        | 0                     |
+//! | [`straight_policy`]     | 82.01       | 72.11                        | 0.76 (about 15 steps in the region) |
+//! | [`detour_policy`]       | 79.38       | 78.93                        | 0                     |
 //!
 //! so `mean_straight > mean_detour` and `CVaR_straight < CVaR_detour`: a risk-neutral agent should learn
 //! to cut through, a CVaR_0.7 agent to go around.
@@ -51,9 +63,9 @@ pub const NAME: &str = "point_mass_risky";
 /// Integration step (s).
 pub const DT: f64 = 0.05;
 /// Acceleration per unit of action (force over mass).
-pub const ACCEL: f64 = 2.0;
+pub const ACCEL: f64 = 8.0;
 /// Linear velocity damping (1/s).
-pub const DAMPING: f64 = 1.5;
+pub const DAMPING: f64 = 6.0;
 /// Start position, before jitter.
 pub const START: [f64; 2] = [-0.7, 0.0];
 /// Uniform jitter of the start position, per coordinate.
@@ -69,11 +81,11 @@ pub const AGENT_RADIUS: f64 = 0.15;
 /// Centre of the risky region.
 pub const RISK_CENTER: [f64; 2] = [0.0, 0.0];
 /// Radius of the risky region.
-pub const RISK_RADIUS: f64 = 0.35;
+pub const RISK_RADIUS: f64 = 0.4;
 /// Probability of the penalty per step spent inside the risky region.
-pub const RISK_PROB: f64 = 0.02;
+pub const RISK_PROB: f64 = 0.05;
 /// Size of the penalty.
-pub const RISK_PENALTY: f64 = 15.0;
+pub const RISK_PENALTY: f64 = 10.0;
 /// Distance scale of the dense reward: `r = 1 - min(dist / REWARD_DISTANCE_SCALE, 1)`.
 pub const REWARD_DISTANCE_SCALE: f64 = 2.0;
 /// Episode length in steps.
@@ -235,8 +247,14 @@ pub fn straight_policy(obs: &Observation) -> Vec<f32> {
 /// Clearance kept by [`detour_policy`] around the risky region.
 pub const DETOUR_MARGIN: f64 = 0.12;
 
-/// Risk-averse scripted policy: heads for a waypoint above the risky region until the straight segment to
-/// the goal clears the region by [`DETOUR_MARGIN`], then for the goal. Reads `obs.state = [x, y, vx, vy]`.
+/// How far past the region's centre (in x) [`detour_policy`]'s waypoint lies: from there the straight
+/// segment to the goal clears the region by [`DETOUR_MARGIN`], so the policy turns for the goal without
+/// relying on momentum (with the strong damping, the mass stops where the controller aims it).
+pub const DETOUR_WAYPOINT_AHEAD: f64 = 0.6 * RISK_RADIUS;
+
+/// Risk-averse scripted policy: heads for a waypoint above the risky region's centre, then for one
+/// [`DETOUR_WAYPOINT_AHEAD`] past it, until the straight segment to the goal clears the region by
+/// [`DETOUR_MARGIN`], then for the goal. Reads `obs.state = [x, y, vx, vy]`.
 pub fn detour_policy(obs: &Observation) -> Vec<f32> {
     if obs.state.len() < 4 {
         return vec![0.0; 2];
@@ -256,8 +274,14 @@ pub fn detour_policy(obs: &Observation) -> Vec<f32> {
     if clear {
         pd(&obs.state, GOAL, 3.0, 1.0)
     } else {
+        // Two waypoints above the region: over its centre, then (once level with it) ahead of it.
+        let ahead = if p[0] < RISK_CENTER[0] - 0.05 {
+            0.0
+        } else {
+            DETOUR_WAYPOINT_AHEAD
+        };
         let waypoint = [
-            RISK_CENTER[0],
+            RISK_CENTER[0] + ahead,
             RISK_CENTER[1] + RISK_RADIUS + DETOUR_MARGIN + 0.05,
         ];
         pd(&obs.state, waypoint, 3.0, 0.5)
@@ -291,12 +315,16 @@ mod tests {
         assert!((step.reward as f64 - (1.0 - d / 2.0)).abs() < 1e-6);
         assert_eq!(step.info.penalties, 0);
         assert_eq!(step.info.risk_steps, 0, "outside the region");
-        // One step of full force from rest: v = dt * accel = 0.1, p += dt * v = 0.005.
+        // One step of full force from rest: v = dt * accel = 0.4, p += dt * v = 0.02.
         env.set_physics_state(&[0.5, 0.5, 0.0, 0.0]).expect("state");
         env.step(&[1.0, -1.0]).expect("step");
         let s = env.physics_state();
-        assert!((s[0] - 0.505).abs() < 1e-12 && (s[1] - 0.495).abs() < 1e-12);
-        assert!((s[2] - 0.1).abs() < 1e-12 && (s[3] + 0.1).abs() < 1e-12);
+        assert!((s[0] - 0.52).abs() < 1e-12 && (s[1] - 0.48).abs() < 1e-12);
+        assert!((s[2] - 0.4).abs() < 1e-12 && (s[3] + 0.4).abs() < 1e-12);
+        // Then coasting: v shrinks by 1 - dt * damping = 0.7 per step.
+        env.step(&[0.0, 0.0]).expect("step");
+        let s = env.physics_state();
+        assert!((s[2] - 0.28).abs() < 1e-12 && (s[0] - 0.534).abs() < 1e-12);
     }
 
     #[test]

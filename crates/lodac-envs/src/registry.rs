@@ -48,9 +48,10 @@ const TASKS: &[TaskInfo] = &[
         action_dim: 2,
         state_dim: 4,
         available: true,
-        details: "Dynamics: unit mass, force = action * 2, damping 1.5, dt 0.05, semi-implicit Euler, walls at \
-                  |x|, |y| = 1. Start (-0.7, 0) +- 0.05, goal (0.7, 0). Reward 1 - min(|p - goal| / 2, 1), minus 15 \
-                  with probability 0.02 per step inside the red disk of radius 0.35 at the origin. State \
+        details: "Dynamics: unit mass, force = action * 8, damping 6 (the mass stops about 3 steps after the \
+                  force), dt 0.05, semi-implicit Euler, walls at |x|, |y| = 1. Start (-0.7, 0) +- 0.05, goal \
+                  (0.7, 0). Reward 1 - min(|p - goal| / 2, 1), minus 10 with probability 0.05 per step inside \
+                  the red disk of radius 0.4 at the origin. State \
                   [x, y, vx, vy]. Scripted policies: straight (risky, higher mean return) and detour (safe, \
                   higher CVaR_0.7).",
     },
