@@ -271,7 +271,10 @@ fn cql_push_up_real_is_conservative_on_synthetic_states_and_batch_is_not() {
             agent.update(&r, &s);
         }
         let acts = [-0.15, 0.0, 0.15];
-        (mean_q_at(&agent, STATES[0], &acts), mean_q_at(&agent, STATES[1], &acts))
+        (
+            mean_q_at(&agent, STATES[0], &acts),
+            mean_q_at(&agent, STATES[1], &acts),
+        )
     };
     let (batch_real, batch_synth) = run(CqlPushUp::Batch);
     let (real_real, real_synth) = run(CqlPushUp::Real);

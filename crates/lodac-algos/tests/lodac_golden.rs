@@ -113,7 +113,12 @@ fn cql_gap_penalty_and_lagrange_match_numpy() {
         t(&g["log_density"], &device),
         q_data.slice([0..k, 0..rows, 0..n]),
     );
-    close("gap (real rows)", &host(gap_real), &data(&g["gap_real"]), 1e-5);
+    close(
+        "gap (real rows)",
+        &host(gap_real),
+        &data(&g["gap_real"]),
+        1e-5,
+    );
     let (weight, threshold) = (num(&g["weight"]), num(&g["threshold"]));
     let alpha = Tensor::<1>::from_floats([num(&g["alpha_prime"]) as f32], &device);
     let penalty = cql_penalty(gap.clone(), alpha, weight, threshold);

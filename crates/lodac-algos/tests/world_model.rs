@@ -396,10 +396,20 @@ fn learned_reward_std_fits_a_noisy_reward_and_rollouts_sample_it() {
         .collect();
     let zm = z.iter().sum::<f32>() / z.len() as f32;
     let zs = (z.iter().map(|v| (v - zm) * (v - zm)).sum::<f32>() / z.len() as f32).sqrt();
-    eprintln!("standardised rollout residuals ({} samples): mean {zm}, std {zs}", z.len());
-    assert!(zm.abs() < 0.2 && (0.8..1.2).contains(&zs), "residuals mean {zm}, std {zs}");
+    eprintln!(
+        "standardised rollout residuals ({} samples): mean {zm}, std {zs}",
+        z.len()
+    );
+    assert!(
+        zm.abs() < 0.2 && (0.8..1.2).contains(&zs),
+        "residuals mean {zm}, std {zs}"
+    );
 
     // A unit-variance model's rollouts use the mean itself.
     let unit = learner(WorldModelConfig::debug(), a, 4, &device);
-    assert!(unit.model().reward_std(Tensor::<2>::zeros([1, f], &device)).is_none());
+    assert!(
+        unit.model()
+            .reward_std(Tensor::<2>::zeros([1, f], &device))
+            .is_none()
+    );
 }

@@ -614,12 +614,19 @@ impl<T: Serialize> Resolved<T> {
             let summary = paragraph.split_whitespace().collect::<Vec<_>>().join(" ");
             let line = match value {
                 Some(value) => format!("{name} = {value}"),
-                None => format!("# {name} is unset"),
+                None => format!("# {name} is unset (or at a default left out of config.toml)"),
             };
             out.push_str(&format!("# {summary}\n{line:<40} # from {origin}\n"));
         }
         out.trim_start().to_string()
     }
+}
+
+/// Whether `value` is its type's default: for `#[serde(skip_serializing_if = ...)]` on keys added
+/// after runs were made, so that their stored `config.toml` (which lacks the key) still matches a
+/// resume, and the pipeline's content addresses (hashes of the sections) do not move.
+pub fn is_default<T: Default + PartialEq>(value: &T) -> bool {
+    *value == T::default()
 }
 
 /// The value at a dotted key of a nested table.

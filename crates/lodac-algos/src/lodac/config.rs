@@ -124,8 +124,12 @@ pub struct LodacConfig {
     /// `lagrange_thresh`: 10).
     #[schemars(range(min = -1000000.0, max = 1000000.0))]
     pub cql_threshold: f64,
-    /// Which rows the CQL term pushes up: `batch` (eq. 8 as written) or `real` (`B_latent` only, as
-    /// COMBO).
+    /// Which rows the CQL term pushes up: `batch` (eq. 8 as written; the default) or `real`
+    /// (`B_latent` only, as COMBO).
+    ///
+    /// Left out of the stored `config.toml` at its default: the key came after the first runs, and
+    /// leaving it out keeps their stage addresses and `--resume` valid.
+    #[serde(skip_serializing_if = "lodac_core::config::is_default")]
     pub cql_push_up: CqlPushUp,
     /// Learn the Lagrange multiplier `alpha' >= 0` (CODAC with `lagrange_thresh >= 0`); if false,
     /// `alpha'` stays at `cql_alpha`.

@@ -54,10 +54,14 @@ pub struct WorldModelConfig {
     /// Conv depth d: encoder channels d, 2d, 4d, 8d. LOMPO `cnn_depth` 32 (ANCHORS.md section 1.1).
     #[schemars(range(min = 1, max = 256))]
     pub depth: usize,
-    /// The reward head's likelihood: `unit` (LOMPO's `Normal(mean, 1)`: the rollouts' rewards are
-    /// the predicted means) or `learned` (a second head predicts the std, trained by the same
+    /// The reward head's likelihood: `unit` (the default; LOMPO's `Normal(mean, 1)`: the rollouts'
+    /// rewards are the predicted means) or `learned` (a second head predicts the std, trained by the same
     /// log-likelihood of eq. 7; the rollouts then **sample** `r ~ N(mean, std^2)`, Algorithm 1's
     /// `r_t ~ r_theta`, so the synthetic rewards keep the spread of a stochastic reward).
+    ///
+    /// Left out of the stored `config.toml` at its default: the key came after the first runs, and
+    /// leaving it out keeps their stage addresses and `--resume` valid.
+    #[serde(skip_serializing_if = "lodac_core::config::is_default")]
     pub reward_std: RewardStd,
     /// Added to softplus for every latent std. LOMPO / Dreamer 0.1 (LOMPO models.py; ANCHORS.md 1.2).
     #[schemars(range(min = 0.0, max = 10.0))]
