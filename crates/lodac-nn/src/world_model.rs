@@ -115,7 +115,8 @@ impl WorldModel {
     /// - returns: `[.., 1]`
     pub fn reward_std<const R: usize>(&self, feat: Tensor<R>) -> Option<Tensor<R>> {
         self.reward_std.as_ref().map(|head| {
-            crate::burn::tensor::activation::softplus(head.forward(feat), 1.0).add_scalar(REWARD_MIN_STD)
+            crate::burn::tensor::activation::softplus(head.forward(feat), 1.0)
+                .add_scalar(REWARD_MIN_STD)
         })
     }
 
