@@ -9,7 +9,7 @@ use lodac_algos::world_model::{
     env_batch, held_out_errors, imagine, kl_term, open_loop, start_states,
 };
 use lodac_core::SeedTree;
-use lodac_nn::{Device, Tensor, TensorData, default_device, seed};
+use lodac_nn::{Device, HostTensor, Tensor, TensorData, default_device, seed};
 
 /// flex's generator is process-global: build seeded models one at a time.
 static SEED_LOCK: Mutex<()> = Mutex::new(());
@@ -356,8 +356,7 @@ fn learned_reward_std_fits_a_noisy_reward_and_rollouts_sample_it() {
     let n = lat.feat.len() / f;
     let feat = Tensor::<2>::from_data(TensorData::new(lat.feat.clone(), [n, f]), &device);
     let std_of = |feat: Tensor<2>| -> Vec<f32> {
-        let s = l.model().reward_std(feat).expect("a learned std head");
-        s.into_data().to_vec::<f32>().expect("f32")
+        HostTensor::from_tensor(l.model().reward_std(feat).expect("a learned std head")).data
     };
     let stds = std_of(feat);
     let mean_std = stds.iter().sum::<f32>() / stds.len() as f32;
@@ -384,12 +383,7 @@ fn learned_reward_std_fits_a_noisy_reward_and_rollouts_sample_it() {
         TensorData::new(ro.feat[n * f..].to_vec(), [horizon * n, f]),
         &device,
     );
-    let mean: Vec<f32> = l
-        .model()
-        .reward_mean(next.clone())
-        .into_data()
-        .to_vec()
-        .expect("f32");
+    let mean = HostTensor::from_tensor(l.model().reward_mean(next.clone())).data;
     let std = std_of(next);
     let z: Vec<f32> = (0..horizon * n)
         .map(|i| (ro.reward[i] - mean[i]) / std[i])
