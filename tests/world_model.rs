@@ -134,6 +134,34 @@ fn trains_checkpoints_and_resumes_exactly() {
     assert!(weights(&whole).len() > 10, "model tensors found");
     assert!(weights(&parts) == weights(&whole), "resumed weights differ");
 
+    // A finished shorter run extended with --resume and more updates equals the longer run.
+    let short = tmp.path().join("short");
+    let short_train = [&train[..7], &[short.to_str().expect("utf8")]].concat();
+    ok(lodac(
+        &[&short_train[..], &["--set", "world_model.steps=25"]].concat(),
+    ));
+    assert_eq!(losses(&short).len(), 25);
+    ok(lodac(&[&short_train[..], &["--resume"]].concat()));
+    assert_eq!(
+        losses(&short),
+        rows,
+        "extended metrics differ from the longer run"
+    );
+    assert!(
+        weights(&short) == weights(&whole),
+        "extended weights differ"
+    );
+    // Other keys still may not change on --resume.
+    let out = lodac(
+        &[
+            &short_train[..],
+            &["--resume", "--set", "world_model.lr=0.01"],
+        ]
+        .concat(),
+    );
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("world_model.lr"), "{}", stderr(&out));
+
     // `world-model eval` reports every horizon step and writes its report and grid.
     let out = ok(lodac(&[
         "world-model",

@@ -232,12 +232,15 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<PathBuf> {
     );
     let dir = args.run.dir(&config.run.runs_dir, &name);
     let command_line = std::env::args().collect::<Vec<_>>().join(" ");
-    let run_dir = RunDir::open(
+    // `agent.iterations` may grow on --resume: Algorithm 1 continues from the checkpoint, and each
+    // iteration draws from its own streams (`batches.index(i)`, `rollout.index(i)`).
+    let run_dir = RunDir::open_extendable(
         &dir,
         args.run.reuse(),
         &resolved.to_toml(),
         &command_line,
         &crate::version::build_info(),
+        &["agent.iterations"],
     )?;
     let inputs = AgentInputs {
         algo: args.algo,

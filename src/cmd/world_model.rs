@@ -244,12 +244,16 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
     );
     let dir = args.run.dir(&config.run.runs_dir, &default_name);
     let command_line = std::env::args().collect::<Vec<_>>().join(" ");
-    let run_dir = RunDir::open(
+    // `world_model.steps` may grow on --resume: the loop continues from the checkpoint, and every
+    // update draws its batch from its own stream (`step.index(n)`), so the extended run equals one
+    // configured with the longer length from the start.
+    let run_dir = RunDir::open_extendable(
         &dir,
         args.run.reuse(),
         &resolved.to_toml(),
         &command_line,
         &crate::version::build_info(),
+        &["world_model.steps"],
     )?;
     run_dir.write(
         "dataset.txt",

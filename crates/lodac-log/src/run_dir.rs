@@ -9,7 +9,8 @@
 //! - `checkpoints/`: checkpoints written atomically by the stages.
 //!
 //! A non-empty run directory is never reused silently: [`Reuse::Resume`] continues it (its stored
-//! `config.toml` must match the new one), [`Reuse::Force`] wipes it (only if it is a lodac run directory),
+//! `config.toml` must match the new one, except for the keys the stage names as extendable, such as
+//! its number of updates, so that a finished run can be trained further), [`Reuse::Force`] wipes it (only if it is a lodac run directory),
 //! otherwise opening it is an error. A lock file (`.lock`, an OS advisory lock held for the life of the
 //! [`RunDir`]) stops two processes from writing one run.
 
@@ -108,6 +109,21 @@ impl RunDir {
         command: &str,
         build: &BuildInfo,
     ) -> Result<Self, RunDirError> {
+        Self::open_extendable(root, reuse, config_toml, command, build, &[])
+    }
+
+    /// [`open`](Self::open), where a resume may change the dotted keys in `extendable` (a stage's
+    /// length, e.g. `world_model.steps`: the run continues from its checkpoint to the new length).
+    /// The stored `config.toml` is then replaced by the new one, and `command.txt` records the
+    /// command that extended it.
+    pub fn open_extendable(
+        root: &Path,
+        reuse: Reuse,
+        config_toml: &str,
+        command: &str,
+        build: &BuildInfo,
+        extendable: &[&str],
+    ) -> Result<Self, RunDirError> {
         let has_files = root.is_dir()
             && fs::read_dir(root)
                 .map_err(io(root))?
@@ -131,7 +147,8 @@ impl RunDir {
         if resumed {
             let stored_path = root.join("config.toml");
             let stored = fs::read_to_string(&stored_path).map_err(io(&stored_path))?;
-            let keys = differing_keys(&stored, config_toml);
+            let mut keys = differing_keys(&stored, config_toml);
+            keys.retain(|k| !extendable.contains(&k.as_str()));
             if !keys.is_empty() {
                 return Err(RunDirError::ConfigChanged {
                     path: root.to_path_buf(),
@@ -330,6 +347,44 @@ mod tests {
         let empty = tmp.path().join("empty");
         let err = RunDir::open(&empty, Reuse::Resume, CONFIG, "x", &build()).expect_err("empty");
         assert!(matches!(err, RunDirError::NothingToResume(_)), "{err}");
+    }
+
+    #[test]
+    fn resume_may_change_only_the_extendable_keys() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let root = tmp.path().join("r");
+        let first = "[run]\nseed = 1\n\n[world_model]\nsteps = 10\nlr = 0.1\n";
+        drop(RunDir::open(&root, Reuse::Refuse, first, "first", &build()).expect("open"));
+        let longer = first.replace("steps = 10", "steps = 30");
+        let extendable = ["world_model.steps"];
+        let dir =
+            RunDir::open_extendable(&root, Reuse::Resume, &longer, "more", &build(), &extendable)
+                .expect("a longer run resumes");
+        assert!(dir.resumed());
+        // The stored configuration is the new one; the command log keeps both.
+        assert_eq!(
+            fs::read_to_string(root.join("config.toml")).expect("read"),
+            longer
+        );
+        assert_eq!(
+            fs::read_to_string(root.join("command.txt")).expect("read"),
+            "first\nmore\n"
+        );
+        drop(dir);
+        // Any other change is still refused, and names only that key.
+        let other = longer
+            .replace("lr = 0.1", "lr = 0.2")
+            .replace("steps = 30", "steps = 40");
+        let err = RunDir::open_extendable(&root, Reuse::Resume, &other, "x", &build(), &extendable)
+            .expect_err("lr changed");
+        let msg = err.to_string();
+        assert!(
+            msg.contains("world_model.lr") && !msg.contains("world_model.steps"),
+            "{msg}"
+        );
+        // Without the stage's permission, the length is a change like any other.
+        let err = RunDir::open(&root, Reuse::Resume, first, "y", &build()).expect_err("plain open");
+        assert!(err.to_string().contains("world_model.steps"), "{err}");
     }
 
     #[test]
