@@ -107,6 +107,17 @@ pub struct PipelineResult {
     pub reports: Vec<EvalReport>,
 }
 
+/// Add the task's revision to a dataset stage's key, from its second revision on (left out at 1 so
+/// that the addresses of stages made before revisions existed stay valid): a changed task gets new
+/// datasets, and so new world models and agents.
+fn add_task_revision(key: &mut serde_json::Value, task: &str) -> anyhow::Result<()> {
+    let revision = lodac_envs::task_info(task)?.revision;
+    if revision > 1 {
+        key["task_revision"] = revision.into();
+    }
+    Ok(())
+}
+
 /// `sha256(json(parts))[..12]`.
 fn address(parts: &serde_json::Value) -> String {
     lodac_core::fs::sha256_hex(parts.to_string())[..12].to_string()
@@ -198,11 +209,12 @@ pub fn run_pipeline(args: &PipelineArgs) -> anyhow::Result<PipelineResult> {
 
     // 2. Dataset.
     let stochastic = !args.deterministic;
-    let dataset_key = serde_json::json!({
+    let mut dataset_key = serde_json::json!({
         "stage": "dataset", "behaviour": args.dataset.needs_behaviour().then(|| address(&behaviour_key)),
         "kind": args.dataset.name(), "transitions": p.dataset_transitions, "stochastic": stochastic,
         "reference_episodes": p.reference_episodes, "env": config.env, "seed": seed,
     });
+    add_task_revision(&mut dataset_key, &args.task)?;
     let dataset_dir = root.join(format!(
         "dataset-{}-{}{}-{}",
         args.task,
@@ -514,4 +526,24 @@ pub fn quickstart(args: QuickstartArgs) -> anyhow::Result<()> {
         started.elapsed().as_secs_f64()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn task_revisions_from_the_second_move_the_dataset_address_and_the_first_does_not() {
+        let key = serde_json::json!({"stage": "dataset", "seed": 0});
+        // Revision 1 (cartpole_swingup): the key, and so the address, is as before revisions existed.
+        let mut first = key.clone();
+        add_task_revision(&mut first, "cartpole_swingup").expect("known task");
+        assert_eq!(address(&first), address(&key));
+        // point_mass_risky changed in its second revision: datasets made before are not reused.
+        let mut second = key.clone();
+        add_task_revision(&mut second, "point_mass_risky").expect("known task");
+        assert_eq!(second["task_revision"], 2);
+        assert_ne!(address(&second), address(&key));
+        assert!(add_task_revision(&mut second, "no_such_task").is_err());
+    }
 }

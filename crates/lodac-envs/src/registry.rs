@@ -26,6 +26,10 @@ pub struct TaskInfo {
     pub state_dim: usize,
     /// Whether this build can make it.
     pub available: bool,
+    /// Version of the task's dynamics, reward and rendering: bumped whenever a change alters the
+    /// episodes a policy produces, so that `lodac pipeline` does not reuse a dataset (and what was
+    /// trained on it) made by an older version. The first version of every task is 1.
+    pub revision: u32,
     /// Longer documentation, for `lodac envs info`.
     pub details: &'static str,
 }
@@ -48,6 +52,8 @@ const TASKS: &[TaskInfo] = &[
         action_dim: 2,
         state_dim: 4,
         available: true,
+        // 2: strong damping, the disk of 0.4, the penalty of 10 at 5% (session 4).
+        revision: 2,
         details: "Dynamics: unit mass, force = action * 8, damping 6 (the mass stops about 3 steps after the \
                   force), dt 0.05, semi-implicit Euler, walls at |x|, |y| = 1. Start (-0.7, 0) +- 0.05, goal \
                   (0.7, 0). Reward 1 - min(|p - goal| / 2, 1), minus 10 with probability 0.05 per step inside \
@@ -64,6 +70,7 @@ const TASKS: &[TaskInfo] = &[
         action_dim: 1,
         state_dim: 5,
         available: true,
+        revision: 1,
         details: "Cart mass 1, pole mass 0.1, pole length 1 (capsule radius 0.045), gear 10, gravity 9.81, \
                   damping 5e-4 (slider) / 2e-6 (hinge), slider range +-1.8, dt 0.01 (RK4), 1000 steps. The pole \
                   starts down. Reward upright * centered * small_control * small_velocity (DMC tolerances). \
@@ -82,6 +89,7 @@ const TASKS: &[TaskInfo] = &[
         action_dim: 6,
         state_dim: 24,
         available: cfg!(feature = "mujoco"),
+        revision: 1,
         details: "The DMC planar walker (dm_control suite/walker.xml) in MuJoCo 3.17.0: timestep 0.0025, 10 \
                   physics steps per env step (0.025 s), 1000 env steps, action repeat 2 (500 agent steps). \
                   Reward stand * (5 move + 1) / 6 with stand = (3 tolerance(height, 1.2, margin 0.6) + \
@@ -137,7 +145,7 @@ pub fn task_info(name: &str) -> Result<&'static TaskInfo, EnvError> {
 pub fn info(name: &str) -> Result<String, EnvError> {
     let t = task_info(name)?;
     Ok(format!(
-        "{name}: {desc}\n  available: {avail}\n  action: [-1, 1]^{adim} (clipped)\n  observation: image HxWx3 u8 \
+        "{name}: {desc}\n  available: {avail}\n  revision: {rev}\n  action: [-1, 1]^{adim} (clipped)\n  observation: image HxWx3 u8 \
          (default 64x64), state of {sdim} floats\n  default episode: {steps} env steps, action repeat {rep}\n  \
          default stochastic-reward r_bar: {rbar} per env step\n  {details}\n",
         name = t.name,
@@ -147,6 +155,7 @@ pub fn info(name: &str) -> Result<String, EnvError> {
         } else {
             "no (see the description)"
         },
+        rev = t.revision,
         adim = t.action_dim,
         sdim = t.state_dim,
         steps = t.default_episode_steps,
