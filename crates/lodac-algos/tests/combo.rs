@@ -3,6 +3,9 @@
 //! improvement on a one-step problem, same seed -> same metrics, and checkpoint/resume ==
 //! uninterrupted. Tiny networks on buffers built directly.
 
+mod common;
+
+use common::fixture;
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::{Mutex, MutexGuard};
@@ -29,14 +32,6 @@ static RNG_LOCK: Mutex<()> = Mutex::new(());
 
 fn rng_lock() -> MutexGuard<'static, ()> {
     RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-fn fixture() -> Value {
-    let path = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/tests/golden/baselines_golden.json"
-    );
-    serde_json::from_str(&std::fs::read_to_string(path).expect("read fixture")).expect("json")
 }
 
 fn host(v: &Value) -> HostTensor {
@@ -95,7 +90,7 @@ fn value(t: Tensor<1>) -> f32 {
 #[test]
 fn losses_match_numpy() {
     let _g = rng_lock();
-    let f = fixture();
+    let f = fixture("baselines_golden.json");
     let c = &f["combo"];
     let device = default_device();
     let (obs, act, n_real, m) = (3, 2, 3, 2);

@@ -2,66 +2,19 @@
 //! from `tests/golden/make_lodac_golden.py` (float64 references of CODAC's formulas on float32
 //! inputs stored in the file).
 
+mod common;
+
+use common::{close, data, fixture, host, num, shape, t};
 use lodac_algos::lodac::{
     Fractions, actor_objective, cql_gap, cql_penalty, lagrange_loss, quantile_huber_loss,
     random_partition, risk_weights, td_target,
 };
 use lodac_core::risk::RiskMeasure;
 use lodac_nn::{Device, HostTensor, Tensor, TensorData, default_device};
-use serde_json::Value;
-
-fn fixture() -> Value {
-    let path = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/tests/golden/lodac_golden.json"
-    );
-    serde_json::from_str(&std::fs::read_to_string(path).expect("read fixture")).expect("json")
-}
-
-fn shape(v: &Value) -> Vec<usize> {
-    v["shape"]
-        .as_array()
-        .expect("shape")
-        .iter()
-        .map(|d| d.as_u64().expect("dim") as usize)
-        .collect()
-}
-
-fn data(v: &Value) -> Vec<f32> {
-    v["data"]
-        .as_array()
-        .expect("data")
-        .iter()
-        .map(|x| x.as_f64().expect("number") as f32)
-        .collect()
-}
-
-fn t<const D: usize>(v: &Value, device: &Device) -> Tensor<D> {
-    let s = shape(v);
-    Tensor::from_data(TensorData::new(data(v), s), device)
-}
-
-fn num(v: &Value) -> f64 {
-    v.as_f64().expect("number")
-}
-
-fn host<const D: usize>(x: Tensor<D>) -> Vec<f32> {
-    HostTensor::from_tensor(x).data
-}
-
-fn close(what: &str, got: &[f32], want: &[f32], tol: f32) {
-    assert_eq!(got.len(), want.len(), "{what}: length");
-    for (i, (g, w)) in got.iter().zip(want).enumerate() {
-        assert!(
-            (g - w).abs() <= tol * w.abs().max(1.0),
-            "{what}[{i}]: {g} vs numpy {w}"
-        );
-    }
-}
 
 #[test]
 fn random_partition_matches_codac() {
-    let f = fixture();
+    let f = fixture("lodac_golden.json");
     let g = &f["fractions"];
     let u: Vec<f64> = data(&g["u"]).iter().map(|&x| f64::from(x)).collect();
     let [rows, n] = [shape(&g["u"])[0], shape(&g["u"])[1]];
@@ -72,7 +25,7 @@ fn random_partition_matches_codac() {
 
 #[test]
 fn quantile_huber_loss_matches_numpy_for_two_kappas() {
-    let f = fixture();
+    let f = fixture("lodac_golden.json");
     let g = &f["huber"];
     let device = Device::flex();
     for case in g["cases"].as_array().expect("cases") {
@@ -95,7 +48,7 @@ fn quantile_huber_loss_matches_numpy_for_two_kappas() {
 
 #[test]
 fn cql_gap_penalty_and_lagrange_match_numpy() {
-    let f = fixture();
+    let f = fixture("lodac_golden.json");
     let g = &f["cql"];
     let device = default_device();
     let gap = cql_gap(
@@ -150,7 +103,7 @@ fn cql_gap_penalty_and_lagrange_match_numpy() {
 
 #[test]
 fn td_target_matches_numpy() {
-    let f = fixture();
+    let f = fixture("lodac_golden.json");
     let g = &f["td_target"];
     let device = Device::flex();
     let y = td_target(
@@ -166,7 +119,7 @@ fn td_target_matches_numpy() {
 
 #[test]
 fn actor_objective_matches_numpy_for_cvar_and_wang() {
-    let f = fixture();
+    let f = fixture("lodac_golden.json");
     let g = &f["actor"];
     let device = Device::flex();
     let u: Vec<f64> = data(&g["u"]).iter().map(|&x| f64::from(x)).collect();

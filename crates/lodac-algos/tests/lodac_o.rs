@@ -3,6 +3,9 @@
 //! which the VAE reconstructs the behaviour actions and the actor improves on them while staying
 //! within `phi`, determinism, an exact resume from a checkpoint, and the config checks.
 
+mod common;
+
+use common::{close, data, fixture, host, num, t};
 use std::path::PathBuf;
 use std::sync::Mutex;
 
@@ -12,11 +15,8 @@ use lodac_algos::lodac_o::{
 use lodac_algos::{LatentAgent, Metric, ReplayBuffer};
 use lodac_core::SeedTree;
 use lodac_core::risk::RiskMeasure;
-use lodac_nn::{
-    CheckpointReader, CheckpointWriter, Device, HostTensor, Tensor, TensorData, default_device,
-};
+use lodac_nn::{CheckpointReader, CheckpointWriter, default_device};
 use rand::RngExt;
-use serde_json::Value;
 
 /// flex's generator is process-global: build seeded models one at a time.
 static SEED_LOCK: Mutex<()> = Mutex::new(());
@@ -36,54 +36,9 @@ fn learner(config: &LodacOConfig, feat_dim: usize, action_dim: usize, seed: u64)
 // ---------------------------------------------------------------------------------------------
 // Losses against numpy.
 
-fn fixture() -> Value {
-    let path = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/tests/golden/lodac_o_golden.json"
-    );
-    serde_json::from_str(&std::fs::read_to_string(path).expect("read fixture")).expect("json")
-}
-
-fn data(v: &Value) -> Vec<f32> {
-    v["data"]
-        .as_array()
-        .expect("data")
-        .iter()
-        .map(|x| x.as_f64().expect("number") as f32)
-        .collect()
-}
-
-fn t<const D: usize>(v: &Value, device: &Device) -> Tensor<D> {
-    let shape: Vec<usize> = v["shape"]
-        .as_array()
-        .expect("shape")
-        .iter()
-        .map(|d| d.as_u64().expect("dim") as usize)
-        .collect();
-    Tensor::from_data(TensorData::new(data(v), shape), device)
-}
-
-fn num(v: &Value) -> f64 {
-    v.as_f64().expect("number")
-}
-
-fn host<const D: usize>(x: Tensor<D>) -> Vec<f32> {
-    HostTensor::from_tensor(x).data
-}
-
-fn close(what: &str, got: &[f32], want: &[f32], tol: f32) {
-    assert_eq!(got.len(), want.len(), "{what}: length");
-    for (i, (g, w)) in got.iter().zip(want).enumerate() {
-        assert!(
-            (g - w).abs() <= tol * w.abs().max(1.0),
-            "{what}[{i}]: {g} vs numpy {w}"
-        );
-    }
-}
-
 #[test]
 fn vae_loss_matches_numpy() {
-    let (f, d) = (fixture(), default_device());
+    let (f, d) = (fixture("lodac_o_golden.json"), default_device());
     let g = &f["vae"];
     let (loss, rec, kl) = vae_loss(
         t(&g["recon"], &d),
@@ -104,7 +59,7 @@ fn vae_loss_matches_numpy() {
 
 #[test]
 fn critic_loss_matches_numpy() {
-    let (f, d) = (fixture(), default_device());
+    let (f, d) = (fixture("lodac_o_golden.json"), default_device());
     let g = &f["critic"];
     let (loss, y) = critic_loss(
         t(&g["pred"], &d),
@@ -121,7 +76,7 @@ fn critic_loss_matches_numpy() {
 
 #[test]
 fn cvar_fractions_are_the_worst_tail_and_actor_loss_matches_numpy() {
-    let (f, d) = (fixture(), default_device());
+    let (f, d) = (fixture("lodac_o_golden.json"), default_device());
     let g = &f["fractions"];
     let u: Vec<f64> = data(&g["u"]).iter().map(|&x| f64::from(x)).collect();
     let taus = risk_fractions(
