@@ -41,6 +41,25 @@ fn kl_value(mq: &[f32], sq: &[f32], mp: &[f32], sp: &[f32], cfg: KlConfig) -> f6
     f64::from(loss.into_scalar::<f32>())
 }
 
+/// `horizon` imagined steps with zero actions from every latent of `lat`.
+fn zero_action_rollout(
+    model: &lodac_nn::WorldModel,
+    lat: &lodac_algos::world_model::LatentSequences,
+    action_dim: usize,
+    horizon: usize,
+    rng: &mut rand::rngs::ChaCha8Rng,
+) -> lodac_algos::world_model::Rollout {
+    let (d0, s0) = start_states(lat, &default_device());
+    imagine(
+        model,
+        d0,
+        s0,
+        horizon,
+        |_, feat: Tensor<2>| Tensor::<2>::zeros([feat.dims()[0], action_dim], &feat.device()),
+        rng,
+    )
+}
+
 #[test]
 fn kl_gradient_with_free_nats_matches_finite_differences() {
     let mq = vec![0.3f32, -0.2, 0.5, 0.1, -0.4, 0.25];
@@ -303,18 +322,10 @@ fn open_loop_latents_and_rollouts_have_the_documented_shapes() {
     assert_eq!(lat.feat[..cfg.deter], lat.deter[..cfg.deter]);
     assert_eq!(lat.feat[cfg.deter..f], lat.stoch[..cfg.stoch]);
 
-    let (d0, s0) = start_states(&lat, &device);
     let n = 16;
     let a = data.action_dim;
     let horizon = 5;
-    let ro = imagine(
-        l.model(),
-        d0,
-        s0,
-        horizon,
-        |_, feat: Tensor<2>| Tensor::<2>::zeros([feat.dims()[0], a], &feat.device()),
-        &mut rng,
-    );
+    let ro = zero_action_rollout(l.model(), &lat, a, horizon, &mut rng);
     assert_eq!(ro.feat.len(), (horizon + 1) * n * f);
     assert_eq!(ro.action.len(), horizon * n * a);
     assert_eq!(ro.reward.len(), horizon * n);
@@ -368,17 +379,9 @@ fn learned_reward_std_fits_a_noisy_reward_and_rollouts_sample_it() {
     assert!(stds.iter().all(|&s| s >= 0.1), "std below its floor 0.1");
 
     // Rollouts sample r ~ N(mean(feat'), std(feat')^2): the standardised residuals are about N(0, 1).
-    let (d0, s0) = start_states(&lat, &device);
     let a = data.action_dim;
     let horizon = 25;
-    let ro = imagine(
-        l.model(),
-        d0,
-        s0,
-        horizon,
-        |_, feat: Tensor<2>| Tensor::<2>::zeros([feat.dims()[0], a], &feat.device()),
-        &mut rng,
-    );
+    let ro = zero_action_rollout(l.model(), &lat, a, horizon, &mut rng);
     let next = Tensor::<2>::from_data(
         TensorData::new(ro.feat[n * f..].to_vec(), [horizon * n, f]),
         &device,
