@@ -284,10 +284,10 @@ pub fn elbo(
     )
     .mean()
     .reshape([1]);
-    let rewards = batch.rewards(device);
-    let reward_ll = match model.reward_std(feat.clone()) {
-        Some(std) => gaussian_log_prob(rewards, model.reward_mean(feat), std),
-        None => unit_gaussian_log_prob(rewards, model.reward_mean(feat)),
+    let (rewards, mean) = (batch.rewards(device), model.reward_mean(feat.clone()));
+    let reward_ll = match model.reward_std(feat) {
+        Some(std) => gaussian_log_prob(rewards, mean, std),
+        None => unit_gaussian_log_prob(rewards, mean),
     }
     .mean()
     .reshape([1]);
