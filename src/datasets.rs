@@ -733,6 +733,7 @@ pub fn make_dataset(opts: &MakeDatasetOptions) -> anyhow::Result<DatasetSummary>
         streams: seeds.used_streams(),
     };
     let mut manifest = Manifest::describe(&task, kind, seeds_record, &episodes)?;
+    manifest.task_revision = lodac_envs::task_info(&task)?.revision;
     manifest.stochastic_reward = stochastic;
     manifest.reference_returns = ReferenceReturns {
         random: Some(random_return),
@@ -747,6 +748,38 @@ pub fn make_dataset(opts: &MakeDatasetOptions) -> anyhow::Result<DatasetSummary>
         collect_secs,
         total_secs: started.elapsed().as_secs_f64(),
     })
+}
+
+/// Load the dataset folder `dir` ([`Dataset::load`]) and refuse it if its manifest records another
+/// revision of its task than this build's ([`check_task_revision`]).
+pub fn load_dataset(dir: &Path) -> anyhow::Result<lodac_data::Dataset> {
+    let dataset = lodac_data::Dataset::load(dir)?;
+    if let Some(manifest) = dataset.manifest() {
+        check_task_revision(manifest, dir)?;
+    }
+    Ok(dataset)
+}
+
+/// `Err` if `manifest` (of the dataset folder `dir`) names a built-in task whose current revision is not
+/// the one the data was made with: its dynamics, reward or rendering changed since, so a world model or
+/// agent trained on it would be evaluated in another environment. A task this build does not know (an
+/// imported or hand-made dataset) has no revision to compare, and passes.
+pub fn check_task_revision(manifest: &Manifest, dir: &Path) -> anyhow::Result<()> {
+    let Ok(info) = lodac_envs::task_info(&manifest.task) else {
+        return Ok(());
+    };
+    ensure!(
+        manifest.task_revision == info.revision,
+        "{}: the data was made with {} revision {}, but this build's {} is revision {} \
+         (`lodac env info {}`); make the dataset again",
+        dir.display(),
+        manifest.task,
+        manifest.task_revision,
+        manifest.task,
+        info.revision,
+        manifest.task
+    );
+    Ok(())
 }
 
 /// App. B's offline relabelling with `lambda`, `p0` from the config and `r_bar` from the config or

@@ -200,3 +200,60 @@ fn trains_checkpoints_and_resumes_exactly() {
         stderr(&out)
     );
 }
+
+#[test]
+fn refuses_a_dataset_made_with_another_task_revision() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let data = tmp.path().join("data");
+    let data_s = data.to_str().expect("utf8");
+    ok(lodac(&[
+        "dataset",
+        "make",
+        "--task",
+        "point_mass_risky",
+        "--policy",
+        "random",
+        "--transitions",
+        "100",
+        "--reference-episodes",
+        "1",
+        "--out",
+        data_s,
+    ]));
+    let path = data.join("manifest.json");
+    let mut manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).expect("manifest")).expect("json");
+    assert_eq!(
+        manifest["task_revision"], 2,
+        "point_mass_risky is at revision 2"
+    );
+
+    // A manifest written before revisions existed reads as revision 1: the old point-mass dynamics.
+    manifest
+        .as_object_mut()
+        .expect("object")
+        .remove("task_revision");
+    std::fs::write(&path, manifest.to_string()).expect("write manifest");
+    let run_dir = tmp.path().join("wm");
+    let out = lodac(&[
+        "world-model",
+        "train",
+        "--dataset",
+        data_s,
+        "--preset",
+        "debug",
+        "--run-dir",
+        run_dir.to_str().expect("utf8"),
+    ]);
+    assert!(!out.status.success(), "old data must be refused");
+    let err = stderr(&out);
+    assert!(
+        err.contains("point_mass_risky revision 1") && err.contains("is revision 2"),
+        "{err}"
+    );
+    assert!(!run_dir.join("checkpoints").exists(), "nothing trained");
+
+    // Inspecting it still works, with a warning.
+    let out = ok(lodac(&["dataset", "inspect", data_s]));
+    assert!(stdout(&out).contains("warning:"), "{}", stdout(&out));
+}

@@ -10,7 +10,7 @@ use clap::{Args, Subcommand, ValueEnum};
 use lodac_algos::LatentAgent;
 use lodac_algos::offline::{OfflineRun, train_offline};
 use lodac_core::SeedTree;
-use lodac_data::{Dataset, Manifest};
+use lodac_data::Manifest;
 use lodac_envs::EnvConfig;
 use lodac_log::run_dir::RunDir;
 use lodac_log::{Metrics, Progress};
@@ -221,7 +221,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<PathBuf> {
         .dataset
         .clone()
         .unwrap_or_else(|| trained.dataset.clone());
-    let dataset = Dataset::load(&dataset_dir)?;
+    let dataset = crate::datasets::load_dataset(&dataset_dir)?;
     let name = format!(
         "agent-{}-{}-seed{}",
         args.algo.name(),

@@ -110,6 +110,12 @@ pub fn run(command: DatasetCommand) -> anyhow::Result<()> {
             let dataset = Dataset::load(&dir)?;
             let summary = inspect(&dataset, bins, r_bar)?;
             print!("{}", describe(&dir, &summary));
+            // Inspecting old data is fine; training on it is refused (`load_dataset`).
+            if let Some(manifest) = dataset.manifest()
+                && let Err(e) = crate::datasets::check_task_revision(manifest, &dir)
+            {
+                println!("  warning: {e:#}");
+            }
             let out = out.unwrap_or_else(|| sibling(&dir, "inspect"));
             std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
             draw(&dataset, &summary, &out)?;

@@ -92,7 +92,9 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     let trained = crate::cmd::world_model::load_trained(&inputs.world_model, &device)?;
     let manifest_path = inputs.dataset.join("manifest.json");
     let manifest = if manifest_path.is_file() {
-        Some(Manifest::read(&manifest_path)?)
+        let manifest = Manifest::read(&manifest_path)?;
+        crate::datasets::check_task_revision(&manifest, &inputs.dataset)?;
+        Some(manifest)
     } else {
         None
     };

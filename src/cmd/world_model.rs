@@ -10,7 +10,6 @@ use anyhow::Context;
 use clap::{Args, Subcommand};
 use lodac_algos::world_model::{WmBatch, WmMetrics, WorldModelLearner, num_params, open_loop};
 use lodac_core::SeedTree;
-use lodac_data::Dataset;
 use lodac_log::run_dir::RunDir;
 use lodac_log::{Metrics, Progress};
 
@@ -139,7 +138,7 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
         .dataset
         .clone()
         .unwrap_or_else(|| trained.dataset.clone());
-    let dataset = Dataset::load(&folder)?;
+    let dataset = crate::datasets::load_dataset(&folder)?;
     anyhow::ensure!(
         args.context >= 1 && args.horizon >= 1,
         "--context and --horizon must be >= 1"
@@ -234,7 +233,7 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
     let resolved = resolve_args(&args.config)?;
     let config = resolved.value.clone();
     let wm = config.world_model.clone();
-    let dataset = Dataset::load(&args.dataset)?;
+    let dataset = crate::datasets::load_dataset(&args.dataset)?;
     let default_name = format!(
         "world-model-{}-seed{}",
         args.dataset

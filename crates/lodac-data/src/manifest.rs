@@ -172,6 +172,11 @@ pub struct BehaviourSource {
     pub episodes_sha256: Option<String>,
 }
 
+/// Serde's default for [`Manifest::task_revision`].
+fn first_revision() -> u32 {
+    1
+}
+
 /// The contents of `manifest.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Manifest {
@@ -179,6 +184,12 @@ pub struct Manifest {
     pub format_version: u32,
     /// Task name, e.g. `point_mass_risky`.
     pub task: String,
+    /// The task's revision when the data was made (`lodac env info` shows the current one): a new
+    /// revision changes the dynamics, reward or rendering, so data of another revision does not
+    /// describe the environment an agent is evaluated in. Manifests written before the field existed
+    /// read as revision 1, which every task had then.
+    #[serde(default = "first_revision")]
+    pub task_revision: u32,
     /// Which behaviour data.
     pub kind: DatasetKind,
     /// Seeds used.
@@ -213,8 +224,8 @@ pub struct Manifest {
 }
 
 impl Manifest {
-    /// A manifest describing `episodes` (counts, returns, shapes), with no relabelling, no reference
-    /// returns and no checkpoint; callers fill those in.
+    /// A manifest describing `episodes` (counts, returns, shapes), with task revision 1, no
+    /// relabelling, no reference returns and no checkpoint; callers fill those in.
     pub fn describe(
         task: &str,
         kind: DatasetKind,
@@ -229,6 +240,7 @@ impl Manifest {
         Ok(Self {
             format_version: FORMAT_VERSION,
             task: task.to_string(),
+            task_revision: first_revision(),
             kind,
             seeds,
             behaviour_checkpoint: None,
