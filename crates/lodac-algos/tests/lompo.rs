@@ -4,80 +4,22 @@
 
 mod common;
 
-use common::fixture;
-use std::collections::BTreeMap;
-use std::path::Path;
-use std::sync::{Mutex, MutexGuard};
+use common::{
+    check_resume_equals_uninterrupted, check_same_seed_same_metrics, close_to, fixture, load,
+    one_step_buffer, rng_lock, stored, tensor2, train, value, widths,
+};
 
 use lodac_algos::lompo::{
     DeterministicActor, LompoConfig, LompoLearner, actor_loss, critic_loss, td_target,
 };
-use lodac_algos::{Batch, HostBatch, LatentAgent, Metric, ReplayBuffer};
+use lodac_algos::{Batch, HostBatch, LatentAgent, ReplayBuffer};
 use lodac_core::SeedTree;
 use lodac_nn::{
-    Activation, CheckpointReader, CheckpointWriter, HostTensor, Module, Tensor, TwinQConfig,
-    default_device, load_module_from, module_tensors, seeded,
+    Activation, CheckpointReader, CheckpointWriter, HostTensor, TwinQConfig, default_device,
+    module_tensors, seeded,
 };
 use rand::RngExt;
 use rand::rngs::ChaCha8Rng;
-use serde_json::Value;
-
-/// flex's generator is process-global: tests that build networks hold this lock (and build inside
-/// `seeded`) so that parallel tests cannot interleave parameter draws.
-static RNG_LOCK: Mutex<()> = Mutex::new(());
-
-fn rng_lock() -> MutexGuard<'static, ()> {
-    RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-fn host(v: &Value) -> HostTensor {
-    let shape = v["shape"].as_array().expect("shape");
-    HostTensor {
-        shape: shape
-            .iter()
-            .map(|d| d.as_u64().expect("dim") as usize)
-            .collect(),
-        data: v["data"]
-            .as_array()
-            .expect("data")
-            .iter()
-            .map(|x| x.as_f64().expect("number") as f32)
-            .collect(),
-    }
-}
-
-fn tensor2(v: &Value) -> Tensor<2> {
-    host(v).to_tensor::<2>(&default_device()).expect("rank 2")
-}
-
-fn load<M: Module>(module: M, params: &Value) -> M {
-    let map: BTreeMap<String, HostTensor> = params
-        .as_object()
-        .expect("params")
-        .iter()
-        .map(|(k, v)| (k.clone(), host(v)))
-        .collect();
-    load_module_from(Path::new("baselines_golden.json"), &map, "", module).expect("load params")
-}
-
-fn widths(v: &Value) -> Vec<usize> {
-    v.as_array()
-        .expect("widths")
-        .iter()
-        .map(|x| x.as_u64().expect("width") as usize)
-        .collect()
-}
-
-fn close(what: &str, got: f32, want: f64) {
-    assert!(
-        (got as f64 - want).abs() <= 1e-5 * want.abs().max(1.0),
-        "{what}: {got} vs numpy {want}"
-    );
-}
-
-fn value(t: Tensor<1>) -> f32 {
-    t.into_scalar::<f32>()
-}
 
 #[test]
 fn losses_match_numpy() {
@@ -104,28 +46,28 @@ fn losses_match_numpy() {
         tensor2(&b["not_done"]),
         c["gamma"].as_f64().expect("gamma") as f32,
     );
-    let want = host(&c["td_target"]).data;
+    let want = stored(&c["td_target"]).data;
     for (i, (g, w)) in HostTensor::from_tensor(y.clone())
         .data
         .iter()
         .zip(&want)
         .enumerate()
     {
-        close(&format!("td_target[{i}]"), *g, *w as f64);
+        close_to(&format!("td_target[{i}]"), *g, *w as f64);
     }
     let l = critic_loss(&critic, tensor2(&b["obs"]), tensor2(&b["actions"]), y);
-    close(
+    close_to(
         "qf1_loss",
         value(l.qf1_loss),
         c["qf1_loss"].as_f64().expect("qf1"),
     );
-    close(
+    close_to(
         "qf2_loss",
         value(l.qf2_loss),
         c["qf2_loss"].as_f64().expect("qf2"),
     );
     let a = actor_loss(&actor, &critic, tensor2(&b["obs"]));
-    close(
+    close_to(
         "actor_loss",
         value(a),
         c["actor_loss"].as_f64().expect("actor"),
@@ -198,42 +140,6 @@ fn config_defaults_validate_and_errors_name_the_key() {
     let partial: LompoConfig = serde_json::from_str(r#"{"penalty_lambda": 1.0}"#).expect("partial");
     assert_eq!(partial.penalty_lambda, 1.0);
     assert_eq!(partial.tau, 5e-3);
-}
-
-/// A one-step buffer: `n` transitions with `z ~ U[-1, 1]^obs`, actions from `action`, reward and
-/// penalty from `reward(z, a)`, terminal.
-fn one_step_buffer(
-    n: usize,
-    obs: usize,
-    rng: &mut ChaCha8Rng,
-    mut action: impl FnMut(&mut ChaCha8Rng) -> f32,
-    reward: impl Fn(&[f32], f32) -> f32,
-) -> ReplayBuffer {
-    let mut buf = ReplayBuffer::new(obs, 1, n);
-    for _ in 0..n {
-        let z: Vec<f32> = (0..obs).map(|_| rng.random_range(-1.0f32..1.0)).collect();
-        let a = action(rng);
-        let next: Vec<f32> = (0..obs).map(|_| rng.random_range(-1.0f32..1.0)).collect();
-        buf.push(&z, &[a], reward(&z, a), &next, true);
-    }
-    buf
-}
-
-/// `updates` updates on batches drawn from the two buffers with `rng`; the last update's metrics.
-fn train(
-    agent: &mut dyn LatentAgent,
-    real: &ReplayBuffer,
-    synthetic: &ReplayBuffer,
-    updates: usize,
-    rng: &mut ChaCha8Rng,
-) -> Vec<Vec<Metric>> {
-    let (nr, ns) = agent.batch_sizes();
-    (0..updates)
-        .map(|_| {
-            let (r, s) = (real.sample(nr, rng), synthetic.sample(ns, rng));
-            agent.update(&r, &s)
-        })
-        .collect()
 }
 
 /// `mean_k Q_k(z, a)` of the online critics on a host batch.
@@ -375,21 +281,6 @@ fn improves_its_policy_on_a_one_step_problem() {
     );
 }
 
-fn fixed_buffers() -> (ReplayBuffer, ReplayBuffer) {
-    let data = SeedTree::new(13).child("data");
-    let uniform = |r: &mut ChaCha8Rng| r.random_range(-1.0f32..1.0);
-    let reward = |z: &[f32], a: f32| z[0] - a * a;
-    let mut real = one_step_buffer(128, 3, &mut data.child("real").rng(), uniform, reward);
-    // Non-terminal transitions too, so that the targets matter.
-    let mut rng = data.child("more").rng();
-    for _ in 0..64 {
-        let z: Vec<f32> = (0..3).map(|_| rng.random_range(-1.0f32..1.0)).collect();
-        real.push(&z, &[0.1], 0.5, &[0.2, -0.1, 0.3], false);
-    }
-    let synthetic = one_step_buffer(128, 3, &mut data.child("synthetic").rng(), uniform, reward);
-    (real, synthetic)
-}
-
 fn small() -> LompoConfig {
     LompoConfig {
         critic_hidden: vec![16],
@@ -402,74 +293,22 @@ fn small() -> LompoConfig {
 
 #[test]
 fn same_seed_gives_identical_metrics_and_another_seed_does_not() {
-    let (real, synthetic) = fixed_buffers();
-    let run = |seed: u64| {
-        let mut l = learner(&small(), seed, 3, 1);
-        let m = train(
-            &mut l,
-            &real,
-            &synthetic,
-            5,
-            &mut SeedTree::new(1).child("b").rng(),
-        );
-        let a = l.act(&[0.1, 0.2, 0.3, -0.4, 0.5, 0.6], 2);
-        (m, a)
-    };
-    let (a, b, c) = (run(7), run(7), run(8));
-    assert_eq!(a, b, "same seed, different metrics or actions");
-    assert_ne!(a.0, c.0, "another seed gave the same metrics");
-    assert!(a.0.iter().flatten().all(|(_, v)| v.is_finite()));
-    let tags: Vec<&str> = a.0[0].iter().map(|(t, _)| *t).collect();
-    for want in [
-        "losses/qf1",
-        "losses/q_real",
-        "losses/q_synthetic",
-        "losses/actor",
-        "losses/critic_grad_norm",
-    ] {
-        assert!(tags.contains(&want), "metric {want} missing from {tags:?}");
-    }
+    check_same_seed_same_metrics(
+        |seed| learner(&small(), seed, 3, 1),
+        13,
+        &[
+            "losses/qf1",
+            "losses/q_real",
+            "losses/q_synthetic",
+            "losses/actor",
+            "losses/critic_grad_norm",
+        ],
+    );
 }
 
 #[test]
 fn checkpoint_then_continue_equals_uninterrupted() {
-    let (real, synthetic) = fixed_buffers();
-    let feat = [0.1, 0.2, 0.3, -0.4, 0.5, 0.6];
-    // Uninterrupted: 4 updates, an exploration call, 4 more updates, another exploration call.
-    let mut a = learner(&small(), 21, 3, 1);
-    let mut batches = SeedTree::new(2).child("b").rng();
-    train(&mut a, &real, &synthetic, 4, &mut batches);
-    a.act(&feat, 2);
-    let mut batches_resume = SeedTree::new(2).child("b").rng();
-    batches_resume.set_word_pos(batches.get_word_pos());
-    let tail_a = train(&mut a, &real, &synthetic, 4, &mut batches);
-    let act_a = a.act(&feat, 2);
-
-    // Interrupted at the same point: save, restore into a fresh learner built from the same seeds (as
-    // a resumed run is; the checkpoint holds the streams' positions, the seed tree their keys).
-    let mut b = learner(&small(), 21, 3, 1);
-    train(
-        &mut b,
-        &real,
-        &synthetic,
-        4,
-        &mut SeedTree::new(2).child("b").rng(),
-    );
-    b.act(&feat, 2);
-    let mut w = CheckpointWriter::new(b.updates(), serde_json::json!({"algo": "lompo"}));
-    b.add_to_checkpoint(&mut w);
-    let bytes = w.to_bytes().expect("serialise");
-    let r = CheckpointReader::from_bytes("mem.safetensors".into(), &bytes).expect("read back");
-    let mut c = learner(&small(), 21, 3, 1);
-    c.load_from_checkpoint(&r).expect("load");
-    assert_eq!(c.updates(), 4);
-    let tail_c = train(&mut c, &real, &synthetic, 4, &mut batches_resume);
-    assert_eq!(
-        tail_a, tail_c,
-        "resumed metrics differ from the uninterrupted run"
-    );
-    assert_eq!(act_a, c.act(&feat, 2), "resumed exploration actions differ");
-    assert_eq!(c.updates(), 8);
+    check_resume_equals_uninterrupted(|| learner(&small(), 21, 3, 1), 13, |_, _| {});
 }
 
 #[test]
