@@ -420,16 +420,42 @@ fn run_agent_stage(
     Ok((stages, report))
 }
 
+/// The git commit recorded in the `run.json` of the stage in `dir`, if it is not `ours` (the binary's):
+/// a stage's address covers its configuration and the task's revision, not the code, so a reused stage
+/// may have been made by other code. `None` when either commit is unknown or they agree.
+fn built_by_other_commit(dir: &Path, ours: Option<&str>) -> Option<String> {
+    let text = std::fs::read_to_string(dir.join("run.json")).ok()?;
+    let run: serde_json::Value = serde_json::from_str(&text).ok()?;
+    let theirs = run["git_commit"].as_str()?;
+    (theirs != ours?).then(|| theirs.to_string())
+}
+
 /// Print the stage table and the results table.
 pub fn print_result(result: &PipelineResult) {
     println!("\nstages:");
+    let ours = crate::version::build_info().git_commit;
+    let mut other_code = 0;
     for s in &result.stages {
+        let note = match (s.reused, built_by_other_commit(&s.dir, ours.as_deref())) {
+            (false, _) => String::new(),
+            (true, None) => "  (reused)".to_string(),
+            (true, Some(commit)) => {
+                other_code += 1;
+                format!("  (reused; made by commit {commit})")
+            }
+        };
         println!(
-            "  {:<22} {:>8.1} s  {}{}",
+            "  {:<22} {:>8.1} s  {}{note}",
             s.stage,
             s.secs,
             s.dir.display(),
-            if s.reused { "  (reused)" } else { "" }
+        );
+    }
+    if other_code > 0 {
+        println!(
+            "  {other_code} reused stage(s) were made by another commit than this build ({}); stage \
+             addresses cover the configuration, not the code: delete a stage's folder to make it again",
+            ours.as_deref().unwrap_or("unknown")
         );
     }
     println!(
@@ -531,6 +557,24 @@ pub fn quickstart(args: QuickstartArgs) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_reused_stage_made_by_another_commit_is_named() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let dir = tmp.path();
+        assert_eq!(built_by_other_commit(dir, Some("abc")), None, "no run.json");
+        std::fs::write(dir.join("run.json"), r#"{"git_commit": "abc"}"#).expect("write");
+        assert_eq!(built_by_other_commit(dir, Some("abc")), None, "same commit");
+        assert_eq!(
+            built_by_other_commit(dir, None),
+            None,
+            "this build's commit unknown"
+        );
+        assert_eq!(
+            built_by_other_commit(dir, Some("def")).as_deref(),
+            Some("abc")
+        );
+    }
 
     #[test]
     fn task_revisions_from_the_second_move_the_dataset_address_and_the_first_does_not() {
