@@ -67,13 +67,26 @@ pub struct EvalReport {
 }
 
 impl RewardEval {
-    /// Mean steps per episode exposed to the task's own risk (0 on tasks without one).
-    pub fn mean_risk_steps(&self) -> f64 {
-        if self.risk_steps.is_empty() {
-            return 0.0;
+    /// Mean steps per episode exposed to `task`'s own risk; `None` on tasks without a risk region (their
+    /// counts are all zero by construction, not by the policy's choice) and without episodes.
+    pub fn mean_risk_steps(&self, task: &str) -> Option<f64> {
+        if !has_risk_region(task) || self.risk_steps.is_empty() {
+            return None;
         }
-        self.risk_steps.iter().map(|&s| f64::from(s)).sum::<f64>() / self.risk_steps.len() as f64
+        let total: f64 = self.risk_steps.iter().map(|&s| f64::from(s)).sum();
+        Some(total / self.risk_steps.len() as f64)
     }
+}
+
+/// Whether `task` has a region where its own random penalty can strike, whose steps the evaluation
+/// counts (`StepInfo::risk_steps`): only point_mass_risky's red disk.
+pub fn has_risk_region(task: &str) -> bool {
+    task == lodac_envs::point_mass_risky::NAME
+}
+
+/// A table cell: one decimal, or `-` for a missing value.
+pub fn cell(x: Option<f64>) -> String {
+    x.map_or("-".to_string(), |v| format!("{v:.1}"))
 }
 
 /// Run `lodac eval`.
@@ -259,20 +272,41 @@ fn print_report(report: &EvalReport, run: &Path) {
         "norm. CVaR_0.7",
         "risk steps"
     );
-    let opt = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.1}"));
     for r in &report.results {
         let s = &r.summary;
         println!(
-            "  {:<14} {:>9} {:>10.2} {:>9.2} {:>9.2} {:>12} {:>14} {:>11.1}",
+            "  {:<14} {:>9} {:>10.2} {:>9.2} {:>9.2} {:>12} {:>14} {:>11}",
             r.reward,
             s.episodes,
             s.mean,
             s.cvar_0_7,
             s.min,
-            opt(s.normalized_mean),
-            opt(s.normalized_cvar_0_7),
-            r.mean_risk_steps()
+            cell(s.normalized_mean),
+            cell(s.normalized_cvar_0_7),
+            cell(r.mean_risk_steps(&report.task))
         );
     }
     println!("  report {}", run.join("eval/report.json").display());
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn risk_steps_are_averaged_on_the_risky_task_and_absent_elsewhere() {
+        let returns = vec![1.0, 2.0, 3.0, 4.0];
+        let eval = RewardEval {
+            reward: "deterministic".into(),
+            summary: summarize(&returns, None).expect("summary"),
+            clean_returns: returns.clone(),
+            returns,
+            risk_steps: vec![0, 2, 4, 6],
+            seeds: vec![0, 1, 2, 3],
+        };
+        assert_eq!(eval.mean_risk_steps("point_mass_risky"), Some(3.0));
+        assert_eq!(eval.mean_risk_steps("walker_walk"), None);
+        assert_eq!(cell(eval.mean_risk_steps("walker_walk")), "-");
+        assert_eq!(cell(Some(1.04)), "1.0");
+    }
 }

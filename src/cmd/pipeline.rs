@@ -16,7 +16,7 @@ use serde::Serialize;
 
 use crate::cli::{ConfigArgs, RunArgs};
 use crate::cmd::agent::Algo;
-use crate::cmd::eval::{EvalArgs, EvalReport};
+use crate::cmd::eval::{EvalArgs, EvalReport, cell};
 use crate::config::{LodacConfig, resolve_args};
 use crate::datasets::{Behaviour, GeneratorPolicy, MakeDatasetOptions, ReplayPart, SacKind};
 
@@ -469,19 +469,18 @@ pub fn print_result(result: &PipelineResult) {
         "  {:<14} {:<14} {:>9} {:>9} {:>11} {:>15} {:>11}",
         "algorithm", "reward", "mean", "CVaR_0.7", "normalized", "norm. CVaR_0.7", "risk steps"
     );
-    let opt = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.1}"));
     for report in &result.reports {
         for r in &report.results {
             let s = &r.summary;
             println!(
-                "  {:<14} {:<14} {:>9.2} {:>9.2} {:>11} {:>15} {:>11.1}",
+                "  {:<14} {:<14} {:>9.2} {:>9.2} {:>11} {:>15} {:>11}",
                 report.algo,
                 r.reward,
                 s.mean,
                 s.cvar_0_7,
-                opt(s.normalized_mean),
-                opt(s.normalized_cvar_0_7),
-                r.mean_risk_steps()
+                cell(s.normalized_mean),
+                cell(s.normalized_cvar_0_7),
+                cell(r.mean_risk_steps(&report.task))
             );
         }
     }
