@@ -53,10 +53,8 @@ fn model_tensors(path: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
         .collect()
 }
 
-#[test]
-fn trains_checkpoints_and_resumes_exactly() {
-    let tmp = tempfile::tempdir().expect("tempdir");
-    let data = tmp.path().join("data");
+/// `lodac dataset make` of `transitions` random-policy point_mass_risky transitions into `out`.
+fn make_random_dataset(out: &Path, transitions: u32, reference_episodes: u32) {
     ok(lodac(&[
         "dataset",
         "make",
@@ -65,12 +63,19 @@ fn trains_checkpoints_and_resumes_exactly() {
         "--policy",
         "random",
         "--transitions",
-        "300",
+        &transitions.to_string(),
         "--reference-episodes",
-        "2",
+        &reference_episodes.to_string(),
         "--out",
-        data.to_str().expect("utf8"),
+        out.to_str().expect("utf8"),
     ]));
+}
+
+#[test]
+fn trains_checkpoints_and_resumes_exactly() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let data = tmp.path().join("data");
+    make_random_dataset(&data, 300, 2);
     let data = data.to_str().expect("utf8");
     let whole = tmp.path().join("whole");
     let whole_s = whole.to_str().expect("utf8");
@@ -206,20 +211,7 @@ fn refuses_a_dataset_made_with_another_task_revision() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let data = tmp.path().join("data");
     let data_s = data.to_str().expect("utf8");
-    ok(lodac(&[
-        "dataset",
-        "make",
-        "--task",
-        "point_mass_risky",
-        "--policy",
-        "random",
-        "--transitions",
-        "100",
-        "--reference-episodes",
-        "1",
-        "--out",
-        data_s,
-    ]));
+    make_random_dataset(&data, 100, 1);
     let path = data.join("manifest.json");
     let mut manifest: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&path).expect("manifest")).expect("json");
