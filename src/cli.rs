@@ -43,6 +43,11 @@ pub enum Command {
     /// Evaluate a trained agent from pixels: 100 episodes on the deterministic and the stochastic reward,
     /// mean, CVaR at several levels, normalized scores, histograms and GIFs (writes `eval/`).
     Eval(crate::cmd::eval::EvalArgs),
+    /// Diagnostics of a trained world model on a dataset (action sensitivity, errors by position, latent
+    /// behaviour cloning) and of an agent in it (model reward against true reward); each prints a table
+    /// and writes JSON under `probe/` in the run directory.
+    #[command(subcommand)]
+    Probe(crate::cmd::probe::ProbeCommand),
     /// Run every stage for a task: behaviour policy, dataset, world model, agents, evaluation; finished
     /// stages are reused (content-addressed by their configuration), interrupted ones resumed.
     Pipeline(crate::cmd::pipeline::PipelineArgs),

@@ -15,11 +15,13 @@
 //!   evenly over the whole run, which is what a uniform draw from the run's replay buffer (capacity 1M
 //!   >= the 500K steps of the paper's SAC, so it holds every transition) sees.
 //!
-//! Rolled-out policies act with the deterministic `tanh(mean)` by default: V-D4RL's generation code
-//! is not in ANCHORS.md section 2 (it names philipjball/SAC_PyTorch, not how actions were drawn), and
-//! the deterministic action is the one whose return `policies.json` records, so `medium` really is at
-//! about half the expert's return. `sample_actions` draws from the tanh-Gaussian instead (from the
-//! recorded `dataset/policy/{i}` stream).
+//! Rolled-out policies **sample** their actions from the tanh-Gaussian by default (noise from the
+//! recorded `dataset/policy/{i}` stream), as SAC acts while it collects data. With the deterministic
+//! `tanh(mean)` every action is a function of the state, so the data cannot show a world model what an
+//! action changes: on walker_walk, a model trained on such data predicted the same rewards whatever the
+//! actions (docs/walker.md), and every agent trained in it fell. `deterministic_actions` keeps the
+//! deterministic choice (the action whose return `policies.json` records); the manifest says which
+//! (`behaviour.actions`).
 //!
 //! The environment of the SAC kinds is the behaviour run's (`env` of its final policy checkpoint:
 //! task, action repeat, episode length), rendered at this configuration's `env.image_size`, without
@@ -137,9 +139,9 @@ pub struct MakeDatasetOptions {
     pub transitions: usize,
     /// Relabel the rewards with App. B's stochastic reward.
     pub stochastic: bool,
-    /// SAC kinds `expert` / `medium`: sample actions from the tanh-Gaussian policy instead of `tanh(mean)`
-    /// (an error with `expert_replay`, whose actions are the recorded ones).
-    pub sample_actions: bool,
+    /// SAC kinds `expert` / `medium`: act with the deterministic `tanh(mean)` instead of sampling from the
+    /// tanh-Gaussian policy (an error with `expert_replay`, whose actions are the recorded ones).
+    pub deterministic_actions: bool,
     /// `expert_replay`: which recorded episodes.
     pub replay_part: ReplayPart,
     /// Episodes of each reference return (random policy; expert = final SAC policy or the scripted
@@ -558,8 +560,8 @@ pub fn make_dataset(opts: &MakeDatasetOptions) -> anyhow::Result<DatasetSummary>
         } => {
             kind = sac_kind.dataset_kind();
             ensure!(
-                !(opts.sample_actions && *sac_kind == SacKind::ExpertReplay),
-                "--sample-actions is for expert and medium: expert_replay keeps the recorded actions"
+                !(opts.deterministic_actions && *sac_kind == SacKind::ExpertReplay),
+                "--deterministic-actions is for expert and medium: expert_replay keeps the recorded actions"
             );
             let run = SacRun::open(run_dir)?;
             task = match &opts.task {
@@ -599,10 +601,10 @@ pub fn make_dataset(opts: &MakeDatasetOptions) -> anyhow::Result<DatasetSummary>
                 policy_step: acting.step,
                 policy_eval_return: acting.eval_return_mean,
                 expert_eval_return: expert.eval_return_mean,
-                actions: if opts.sample_actions {
-                    "sampled"
-                } else {
+                actions: if opts.deterministic_actions {
                     "deterministic"
+                } else {
+                    "sampled"
                 }
                 .into(),
                 replay_part: None,
@@ -633,7 +635,7 @@ pub fn make_dataset(opts: &MakeDatasetOptions) -> anyhow::Result<DatasetSummary>
                         acting.eval_return_mean,
                         expert.eval_return_mean
                     );
-                    let sample = opts.sample_actions;
+                    let sample = !opts.deterministic_actions;
                     let policy_seeds = data_seeds.child("policy");
                     collect_episodes_with_progress(
                         make_env,

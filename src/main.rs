@@ -22,6 +22,7 @@ fn main() -> std::process::ExitCode {
         Command::Env(command) => cmd::env::run(command),
         Command::Eval(args) => cmd::eval::run(args),
         Command::Pipeline(args) => cmd::pipeline::run(args),
+        Command::Probe(command) => cmd::probe::run(command),
         Command::Quickstart(args) => cmd::pipeline::quickstart(args),
         Command::Dataset(command) => cmd::dataset::run(command),
         Command::WorldModel(command) => cmd::world_model::run(command),

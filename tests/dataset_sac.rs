@@ -118,7 +118,7 @@ fn expert_and_medium_are_rollouts_of_the_chosen_checkpoints() {
         ("medium", DatasetKind::Medium, &medium),
     ] {
         let out = tmp.path().join(kind);
-        ok(make(&run, kind, &out, &[]));
+        ok(make(&run, kind, &out, &["--deterministic-actions"]));
         let (ds, m) = load_checked(&out, dataset_kind);
         let policy_path = run.join("checkpoints").join(&entry.file);
         assert_eq!(m.behaviour_checkpoint, Some(sha256(&policy_path)), "{kind}");
@@ -145,9 +145,9 @@ fn expert_and_medium_are_rollouts_of_the_chosen_checkpoints() {
         }
     }
 
-    // --sample-actions: stochastic actions, recorded as such, and not the deterministic ones.
+    // The default: sampled actions, recorded as such, and not the deterministic ones.
     let out = tmp.path().join("expert-sampled");
-    ok(make(&run, "expert", &out, &["--sample-actions"]));
+    ok(make(&run, "expert", &out, &[]));
     let (sampled, m) = load_checked(&out, DatasetKind::Expert);
     assert_eq!(m.behaviour.expect("behaviour").actions, "sampled");
     let det = Dataset::load(tmp.path().join("expert")).expect("load");
@@ -157,6 +157,7 @@ fn expert_and_medium_are_rollouts_of_the_chosen_checkpoints() {
     );
     // Same seed, same bytes (the sampling noise comes from the seed tree, not the backend's RNG).
     let again = tmp.path().join("expert-sampled-again");
+    // The old flag is still accepted and changes nothing.
     ok(make(&run, "expert", &again, &["--sample-actions"]));
     let names = |dir: &Path| {
         let mut v: Vec<String> = std::fs::read_dir(dir)
@@ -299,8 +300,8 @@ fn bad_inputs_are_clear_errors() {
         "--from",
     );
     fails(
-        make(&run, "expert_replay", &out, &["--sample-actions"]),
-        "--sample-actions is for expert and medium",
+        make(&run, "expert_replay", &out, &["--deterministic-actions"]),
+        "--deterministic-actions is for expert and medium",
     );
     fails(
         make(&run, "expert", &out, &["--set", "env.episode_steps=50"]),

@@ -76,9 +76,13 @@ pub struct MakeArgs {
     /// r_bar from `env.stochastic_reward.r_bar` or calibrated on this dataset).
     #[arg(long)]
     pub stochastic: bool,
-    /// expert / medium: sample actions from the SAC policy's tanh-Gaussian instead of the deterministic
-    /// tanh(mean) (the default, the action its evaluations used).
+    /// expert / medium: act with the SAC policy's deterministic tanh(mean) (the action its evaluations
+    /// used) instead of sampling from its tanh-Gaussian (the default, as SAC collects data). Deterministic
+    /// actions are a function of the state, so such data cannot teach a world model what actions do.
     #[arg(long)]
+    pub deterministic_actions: bool,
+    /// Sampled actions are the default now; this flag is accepted for old scripts and does nothing.
+    #[arg(long, hide = true, conflicts_with = "deterministic_actions")]
     pub sample_actions: bool,
     /// expert_replay: which recorded training episodes to take (spread: evenly over the whole run, as a
     /// uniform sample of a replay buffer holding the whole run; first; last).
@@ -150,7 +154,7 @@ fn make(args: MakeArgs) -> anyhow::Result<()> {
         behaviour,
         transitions: args.transitions,
         stochastic: args.stochastic,
-        sample_actions: args.sample_actions,
+        deterministic_actions: args.deterministic_actions,
         replay_part: args.replay_part,
         reference_episodes: args.reference_episodes,
         out: args.out,

@@ -7,4 +7,5 @@ pub mod dataset;
 pub mod env;
 pub mod eval;
 pub mod pipeline;
+pub mod probe;
 pub mod world_model;

@@ -75,6 +75,10 @@ pub struct PipelineArgs {
     /// paper's stochastic experiments).
     #[arg(long)]
     pub deterministic: bool,
+    /// SAC datasets (expert, medium): act with the behaviour policy's deterministic tanh(mean) instead
+    /// of sampling its actions (the default; see `lodac dataset make --deterministic-actions`).
+    #[arg(long)]
+    pub deterministic_actions: bool,
     /// Use this finished SAC run (`lodac behaviour train`) as the behaviour policy instead of training
     /// one; the later stages are addressed by its `checkpoints/policies.json`. Only with the SAC
     /// datasets (expert, medium, expert_replay).
@@ -215,6 +219,15 @@ pub fn run_pipeline(args: &PipelineArgs) -> anyhow::Result<PipelineResult> {
         "reference_episodes": p.reference_episodes, "env": config.env, "seed": seed,
     });
     add_task_revision(&mut dataset_key, &args.task)?;
+    // Sampled behaviour actions became the default after the first walker datasets, which acted with
+    // tanh(mean): those keep their address (no key), sampled ones get a new one.
+    let sampled_actions = matches!(
+        args.dataset,
+        PipelineDataset::Expert | PipelineDataset::Medium
+    ) && !args.deterministic_actions;
+    if sampled_actions {
+        dataset_key["actions"] = "sampled".into();
+    }
     let dataset_dir = root.join(format!(
         "dataset-{}-{}{}-{}",
         args.task,
@@ -246,7 +259,7 @@ pub fn run_pipeline(args: &PipelineArgs) -> anyhow::Result<PipelineResult> {
                 behaviour,
                 transitions: p.dataset_transitions,
                 stochastic,
-                sample_actions: false,
+                deterministic_actions: args.deterministic_actions,
                 replay_part: ReplayPart::default(),
                 reference_episodes: p.reference_episodes,
                 out: dataset_dir.clone(),
@@ -525,6 +538,7 @@ pub fn quickstart(args: QuickstartArgs) -> anyhow::Result<()> {
             Algo::LodacO,
         ],
         deterministic: true,
+        deterministic_actions: false,
         config: ConfigArgs {
             preset: Some("quick".into()),
             config: Vec::new(),

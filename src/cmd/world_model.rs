@@ -211,15 +211,23 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
         errors.recon_image_mse, errors.recon_reward_rmse, errors.recon_reward_corr
     );
     println!("  open loop after {} frames:", args.context);
-    println!("  {:>4} {:>12} {:>12}", "step", "image MSE", "reward RMSE");
-    for (h, (i, r)) in errors
-        .open_loop_image_mse
-        .iter()
-        .zip(&errors.open_loop_reward_rmse)
-        .enumerate()
-    {
-        println!("  {:>4} {:>12.5} {:>12.4}", h + 1, i, r);
+    println!(
+        "  {:>4} {:>12} {:>12} {:>12} {:>12}",
+        "step", "image MSE", "last frame", "mean image", "reward RMSE"
+    );
+    for h in 0..errors.open_loop_image_mse.len() {
+        println!(
+            "  {:>4} {:>12.5} {:>12.5} {:>12.5} {:>12.4}",
+            h + 1,
+            errors.open_loop_image_mse[h],
+            errors.open_loop_last_frame_mse[h],
+            errors.open_loop_mean_image_mse[h],
+            errors.open_loop_reward_rmse[h]
+        );
     }
+    println!(
+        "  (baselines on the same frames: the last context frame repeated, and the mean image)"
+    );
     println!("  report {}", out.join("held_out.json").display());
     Ok(())
 }

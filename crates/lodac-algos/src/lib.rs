@@ -14,6 +14,8 @@
 //! - [`combo`] — the COMBO baseline in latent space ([`ComboLearner`]).
 //! - [`offline`] — Algorithm 1 around any [`LatentAgent`]: `B_latent`, `B_synthetic`, evaluation from
 //!   pixels, the resumable loop.
+//! - [`probe`] — diagnostics of a world model on a dataset: action sensitivity, errors by position in
+//!   the episode, latent behaviour cloning (`lodac probe`).
 
 pub mod agent;
 pub mod combo;
@@ -21,6 +23,7 @@ pub mod lodac;
 pub mod lodac_o;
 pub mod lompo;
 pub mod offline;
+pub mod probe;
 pub mod sac;
 pub mod world_model;
 

@@ -84,6 +84,8 @@ pub struct EvalEpisode {
     pub ret_clean: f64,
     /// Agent steps.
     pub length: usize,
+    /// The clean (deterministic) reward of every step, `length` of them.
+    pub rewards_clean: Vec<f32>,
     /// Stochastic penalties applied.
     pub penalties: u32,
     /// Steps that ended exposed to the task's own risk ([`lodac_core::env::StepInfo::risk_steps`]).
@@ -124,6 +126,7 @@ pub fn evaluate_policy(
             ret: 0.0,
             ret_clean: 0.0,
             length: 0,
+            rewards_clean: Vec::new(),
             penalties: 0,
             risk_steps: 0,
             physics: vec![e.physics_state()],
@@ -150,6 +153,7 @@ pub fn evaluate_policy(
             ep.ret += f64::from(step.reward);
             ep.ret_clean += f64::from(step.info.reward_clean);
             ep.length += 1;
+            ep.rewards_clean.push(step.info.reward_clean);
             ep.penalties += step.info.penalties;
             ep.risk_steps += step.info.risk_steps;
             ep.physics.push(envs[i].physics_state());

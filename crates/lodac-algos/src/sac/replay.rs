@@ -124,6 +124,17 @@ impl ReplayBuffer {
         self.pos = (self.pos + 1) % self.capacity;
     }
 
+    /// Every stored transition, in slot order (a copy).
+    pub fn rows(&self) -> HostBatch {
+        HostBatch {
+            obs: self.obs.clone(),
+            actions: self.actions.clone(),
+            rewards: self.rewards.clone(),
+            next_obs: self.next_obs.clone(),
+            terminals: self.terminals.clone(),
+        }
+    }
+
     /// `batch` transitions drawn uniformly with replacement (as SB3's buffer in CleanRL).
     ///
     /// # Panics

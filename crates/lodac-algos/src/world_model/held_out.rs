@@ -28,6 +28,12 @@ pub struct HeldOutErrors {
     pub open_loop_image_mse: Vec<f64>,
     /// Open-loop reward RMSE at horizon step `1..=L`.
     pub open_loop_reward_rmse: Vec<f64>,
+    /// Baseline on the same frames: the last context frame repeated, image MSE at step `1..=L`. A
+    /// model no better than this has not learned the dynamics.
+    pub open_loop_last_frame_mse: Vec<f64>,
+    /// Baseline on the same frames: the mean image of all evaluated frames, image MSE at step `1..=L`.
+    /// A model no better than this has not learned the scene.
+    pub open_loop_mean_image_mse: Vec<f64>,
 }
 
 #[derive(Default)]
@@ -92,6 +98,24 @@ pub fn held_out_errors<R: Rng + ?Sized>(
     let mut ol_image = vec![(0.0, 0usize); horizon];
     let mut ol_reward: Vec<Moments> = (0..horizon).map(|_| Moments::default()).collect();
     let mut sequences = 0;
+    // The mean image of every evaluated frame, for the baseline.
+    let frame_len = batches.first().map_or(0, |b| b.height * b.width * 3);
+    let mut mean_image = vec![0.0f64; frame_len];
+    let mut frames = 0usize;
+    for batch in batches {
+        for frame in batch.image.chunks_exact(frame_len.max(1)) {
+            for (m, &x) in mean_image.iter_mut().zip(frame) {
+                *m += f64::from(x);
+            }
+            frames += 1;
+        }
+    }
+    let mean_image: Vec<u8> = mean_image
+        .iter()
+        .map(|m| (m / frames.max(1) as f64).round().clamp(0.0, 255.0) as u8)
+        .collect();
+    let mut last_frame = vec![(0.0, 0usize); horizon];
+    let mut mean_frame = vec![(0.0, 0usize); horizon];
     for batch in batches {
         let (b, t) = (batch.batch, batch.seq_len);
         let frame = batch.height * batch.width * 3;
@@ -113,8 +137,14 @@ pub fn held_out_errors<R: Rng + ?Sized>(
             for h in 0..(t - context).min(horizon) {
                 let row = i * t + context + h;
                 let at = row * frame..(row + 1) * frame;
-                ol_image[h].0 += frame_mse(&ol.truth[at.clone()], &ol.model[at]);
+                ol_image[h].0 += frame_mse(&ol.truth[at.clone()], &ol.model[at.clone()]);
                 ol_image[h].1 += 1;
+                let last_row = i * t + context - 1;
+                let last = &batch.image[last_row * frame..(last_row + 1) * frame];
+                last_frame[h].0 += frame_mse(&batch.image[at.clone()], last);
+                last_frame[h].1 += 1;
+                mean_frame[h].0 += frame_mse(&batch.image[at], &mean_image);
+                mean_frame[h].1 += 1;
                 ol_reward[h].add(f64::from(ol.reward[row]), f64::from(batch.reward[row]));
             }
         }
@@ -128,6 +158,8 @@ pub fn held_out_errors<R: Rng + ?Sized>(
         recon_reward_corr: recon_reward.corr(),
         open_loop_image_mse: ol_image.into_iter().map(mean).collect(),
         open_loop_reward_rmse: ol_reward.iter().map(Moments::rmse).collect(),
+        open_loop_last_frame_mse: last_frame.into_iter().map(mean).collect(),
+        open_loop_mean_image_mse: mean_frame.into_iter().map(mean).collect(),
     }
 }
 
