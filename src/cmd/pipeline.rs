@@ -82,11 +82,35 @@ pub struct PipelineArgs {
     /// Use this finished SAC run (`lodac behaviour train`) as the behaviour policy instead of training
     /// one; the later stages are addressed by its `checkpoints/policies.json`. Only with the SAC
     /// datasets (expert, medium, expert_replay).
-    #[arg(long, value_name = "SAC_RUN_DIR")]
+    #[arg(long, value_name = "SAC_RUN_DIR", conflicts_with = "dataset_dir")]
     pub behaviour_run: Option<PathBuf>,
+    /// Use this existing dataset folder (`lodac dataset make`, or a V-D4RL folder) instead of making
+    /// one: no behaviour or dataset stage. The world model and agents are addressed by the folder's
+    /// episode files (their bytes), so the same data reuses the same stages wherever it lies.
+    #[arg(long, value_name = "DIR")]
+    pub dataset_dir: Option<PathBuf>,
+    /// Stop after this stage (e.g. `world-model`, to probe the model before training agents in it); a
+    /// later run without it continues from there.
+    #[arg(long, value_enum, value_name = "STAGE")]
+    pub until: Option<UntilStage>,
+    /// Also write the stage table and the evaluation reports to this JSON file (for scripts: which
+    /// folder each stage is in).
+    #[arg(long, value_name = "FILE")]
+    pub record: Option<PathBuf>,
     /// Configuration layers (every section; `[pipeline]` sets the stage sizes).
     #[command(flatten)]
     pub config: ConfigArgs,
+}
+
+/// The last stage `lodac pipeline --until` runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum UntilStage {
+    /// The behaviour policy.
+    Behaviour,
+    /// The dataset.
+    Dataset,
+    /// The world model.
+    WorldModel,
 }
 
 /// One stage's run directory and whether this invocation reused it.
@@ -152,6 +176,136 @@ pub fn run_pipeline(args: &PipelineArgs) -> anyhow::Result<PipelineResult> {
     let mut stages = Vec::new();
     let seed = config.run.seed;
 
+    // 1-2. The behaviour policy and the dataset, or a given dataset folder.
+    let (dataset_key, dataset_dir) = match &args.dataset_dir {
+        Some(dir) => {
+            let key = given_dataset_key(dir, &args.task)?;
+            println!("[pipeline] dataset: {} (given)", dir.display());
+            stages.push(StageRecord {
+                stage: "dataset".into(),
+                dir: dir.clone(),
+                reused: true,
+                secs: 0.0,
+            });
+            if matches!(
+                args.until,
+                Some(UntilStage::Behaviour | UntilStage::Dataset)
+            ) {
+                return Ok(PipelineResult {
+                    stages,
+                    reports: Vec::new(),
+                });
+            }
+            (key, dir.clone())
+        }
+        None => match behaviour_and_dataset(args, &config, &root, &mut stages)? {
+            Some(found) => found,
+            None => {
+                return Ok(PipelineResult {
+                    stages,
+                    reports: Vec::new(),
+                });
+            }
+        },
+    };
+
+    // 3. World model.
+    let wm_key = serde_json::json!({
+        "stage": "world_model", "dataset": address(&dataset_key), "world_model": config.world_model,
+        "seed": seed,
+    });
+    let wm_dir = root.join(format!("world-model-{}", address(&wm_key)));
+    {
+        let started = Instant::now();
+        let reused = wm_dir.join("done.json").is_file();
+        if !reused {
+            println!("[pipeline] world model: {}", wm_dir.display());
+            crate::cmd::world_model::train(crate::cmd::world_model::TrainArgs {
+                dataset: dataset_dir.clone(),
+                stop_after: None,
+                run: run_args(&wm_dir),
+                config: layers.clone(),
+            })?;
+            mark_done(&wm_dir, &wm_key)?;
+        }
+        stages.push(StageRecord {
+            stage: "world_model".into(),
+            dir: wm_dir.clone(),
+            reused,
+            secs: started.elapsed().as_secs_f64(),
+        });
+    }
+
+    if args.until == Some(UntilStage::WorldModel) {
+        return Ok(PipelineResult {
+            stages,
+            reports: Vec::new(),
+        });
+    }
+
+    // 4. Agents and 5. their evaluations, `parallel_agents` at a time; results in `--algo` order.
+    let agent_stage = |algo: Algo| -> AgentOutcome {
+        run_agent_stage(
+            algo,
+            &config,
+            &layers,
+            &root,
+            &wm_key,
+            &wm_dir,
+            &dataset_dir,
+        )
+    };
+    let workers = p.parallel_agents.clamp(1, args.algo.len().max(1));
+    let mut outcomes: Vec<Option<AgentOutcome>> = (0..args.algo.len()).map(|_| None).collect();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let done = std::sync::Mutex::new(&mut outcomes);
+    std::thread::scope(|scope| {
+        for _ in 0..workers {
+            scope.spawn(|| {
+                loop {
+                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    let Some(&algo) = args.algo.get(i) else { break };
+                    let outcome = agent_stage(algo);
+                    let failed = outcome.is_err();
+                    if let Ok(mut slots) = done.lock() {
+                        slots[i] = Some(outcome);
+                    }
+                    if failed {
+                        // Stop handing out work; a running agent still finishes.
+                        next.store(args.algo.len(), std::sync::atomic::Ordering::Relaxed);
+                    }
+                }
+            });
+        }
+    });
+    let mut reports = Vec::new();
+    for (outcome, algo) in outcomes.into_iter().zip(&args.algo) {
+        match outcome {
+            Some(Ok((records, report))) => {
+                stages.extend(records);
+                reports.push(report);
+            }
+            Some(Err(e)) => return Err(e.context(format!("agent {}", algo.name()))),
+            None => anyhow::bail!(
+                "agent {}: not run, because another agent of this pipeline failed first",
+                algo.name()
+            ),
+        }
+    }
+    let result = PipelineResult { stages, reports };
+    Ok(result)
+}
+
+/// Stages 1 and 2: the behaviour policy (trained, or given by `--behaviour-run`) and the dataset made
+/// from it. Returns the dataset's key and folder, or `None` when `--until` stops before the world model.
+fn behaviour_and_dataset(
+    args: &PipelineArgs,
+    config: &LodacConfig,
+    root: &Path,
+    stages: &mut Vec<StageRecord>,
+) -> anyhow::Result<Option<(serde_json::Value, PathBuf)>> {
+    let p = &config.pipeline;
+    let seed = config.run.seed;
     // 1. Behaviour policy (SAC on states), trained here or given by --behaviour-run.
     let (behaviour_key, behaviour_dir) = match &args.behaviour_run {
         Some(dir) => {
@@ -209,6 +363,10 @@ pub fn run_pipeline(args: &PipelineArgs) -> anyhow::Result<PipelineResult> {
             reused,
             secs: started.elapsed().as_secs_f64(),
         });
+    }
+
+    if args.until == Some(UntilStage::Behaviour) {
+        return Ok(None);
     }
 
     // 2. Dataset.
@@ -277,84 +435,40 @@ pub fn run_pipeline(args: &PipelineArgs) -> anyhow::Result<PipelineResult> {
         });
     }
 
-    // 3. World model.
-    let wm_key = serde_json::json!({
-        "stage": "world_model", "dataset": address(&dataset_key), "world_model": config.world_model,
-        "seed": seed,
-    });
-    let wm_dir = root.join(format!("world-model-{}", address(&wm_key)));
-    {
-        let started = Instant::now();
-        let reused = wm_dir.join("done.json").is_file();
-        if !reused {
-            println!("[pipeline] world model: {}", wm_dir.display());
-            crate::cmd::world_model::train(crate::cmd::world_model::TrainArgs {
-                dataset: dataset_dir.clone(),
-                stop_after: None,
-                run: run_args(&wm_dir),
-                config: layers.clone(),
-            })?;
-            mark_done(&wm_dir, &wm_key)?;
-        }
-        stages.push(StageRecord {
-            stage: "world_model".into(),
-            dir: wm_dir.clone(),
-            reused,
-            secs: started.elapsed().as_secs_f64(),
-        });
+    if args.until == Some(UntilStage::Dataset) {
+        return Ok(None);
     }
 
-    // 4. Agents and 5. their evaluations, `parallel_agents` at a time; results in `--algo` order.
-    let agent_stage = |algo: Algo| -> AgentOutcome {
-        run_agent_stage(
-            algo,
-            &config,
-            &layers,
-            &root,
-            &wm_key,
-            &wm_dir,
-            &dataset_dir,
-        )
-    };
-    let workers = p.parallel_agents.clamp(1, args.algo.len().max(1));
-    let mut outcomes: Vec<Option<AgentOutcome>> = (0..args.algo.len()).map(|_| None).collect();
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let done = std::sync::Mutex::new(&mut outcomes);
-    std::thread::scope(|scope| {
-        for _ in 0..workers {
-            scope.spawn(|| {
-                loop {
-                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                    let Some(&algo) = args.algo.get(i) else { break };
-                    let outcome = agent_stage(algo);
-                    let failed = outcome.is_err();
-                    if let Ok(mut slots) = done.lock() {
-                        slots[i] = Some(outcome);
-                    }
-                    if failed {
-                        // Stop handing out work; a running agent still finishes.
-                        next.store(args.algo.len(), std::sync::atomic::Ordering::Relaxed);
-                    }
-                }
-            });
-        }
-    });
-    let mut reports = Vec::new();
-    for (outcome, algo) in outcomes.into_iter().zip(&args.algo) {
-        match outcome {
-            Some(Ok((records, report))) => {
-                stages.extend(records);
-                reports.push(report);
-            }
-            Some(Err(e)) => return Err(e.context(format!("agent {}", algo.name()))),
-            None => anyhow::bail!(
-                "agent {}: not run, because another agent of this pipeline failed first",
-                algo.name()
-            ),
-        }
+    Ok(Some((dataset_key, dataset_dir)))
+}
+
+/// The stage key of a dataset folder given with `--dataset-dir`: the SHA-256 of its episode files (names
+/// and bytes, in name order), so the world model and agents below it are addressed by the data itself,
+/// wherever it was made (`lodac dataset make`, a copy, a V-D4RL folder). Its manifest's task, if it has
+/// one, must be `task`.
+fn given_dataset_key(dir: &Path, task: &str) -> anyhow::Result<serde_json::Value> {
+    let dataset = crate::datasets::load_dataset(dir)?;
+    if let Some(m) = dataset.manifest() {
+        anyhow::ensure!(
+            m.task == task,
+            "--dataset-dir {}: a dataset of `{}`, not of --task {task}",
+            dir.display(),
+            m.task
+        );
     }
-    let result = PipelineResult { stages, reports };
-    Ok(result)
+    let mut files: Vec<&PathBuf> = dataset.files().iter().collect();
+    files.sort();
+    let mut digest = String::new();
+    for f in files {
+        let name = f
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        digest += &format!("{name}:{}\n", lodac_core::fs::sha256_file(f)?);
+    }
+    Ok(serde_json::json!({
+        "stage": "dataset", "episodes_sha256": lodac_core::fs::sha256_hex(digest),
+    }))
 }
 
 /// An agent's stage records (training, evaluation) and its evaluation report.
@@ -502,6 +616,10 @@ pub fn print_result(result: &PipelineResult) {
 /// Run `lodac pipeline`.
 pub fn run(args: PipelineArgs) -> anyhow::Result<()> {
     let result = run_pipeline(&args)?;
+    if let Some(path) = &args.record {
+        lodac_core::fs::atomic_write(path, serde_json::to_string_pretty(&result)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
     print_result(&result);
     Ok(())
 }
@@ -530,6 +648,7 @@ pub fn quickstart(args: QuickstartArgs) -> anyhow::Result<()> {
         task: "point_mass_risky".into(),
         dataset: PipelineDataset::Mixed,
         behaviour_run: None,
+        dataset_dir: None,
         algo: vec![
             Algo::Lodac,
             Algo::LodacNeutral,
@@ -539,6 +658,8 @@ pub fn quickstart(args: QuickstartArgs) -> anyhow::Result<()> {
         ],
         deterministic: true,
         deterministic_actions: false,
+        until: None,
+        record: None,
         config: ConfigArgs {
             preset: Some("quick".into()),
             config: Vec::new(),

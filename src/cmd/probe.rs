@@ -331,13 +331,22 @@ fn bc(args: &BcArgs) -> anyhow::Result<()> {
         .as_ref()
         .and_then(|m| m.reference_returns.random.zip(m.reference_returns.expert));
     let summary = summarize(&returns, reference).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let data_returns = dataset.returns();
+    // The dataset's episodes on the same (deterministic) reward as the evaluation: their clean rewards
+    // where recorded, else the stored ones.
+    let data_returns: Vec<f64> = dataset
+        .episodes()
+        .iter()
+        .map(|e| {
+            let r = e.reward_clean.as_ref().unwrap_or(&e.reward);
+            r.iter().skip(1).map(|&x| f64::from(x)).sum()
+        })
+        .collect();
     let data_summary = summarize(&data_returns, None).map_err(|e| anyhow::anyhow!("{e}"))?;
     let report = serde_json::json!({
         "world_model": args.model.world_model, "dataset": dataset_name(&args.model, &trained),
         "seed": args.model.seed, "config": config, "fit": fit, "fit_secs": fit_secs,
         "b_latent_transitions": b_latent.len(), "returns": returns, "summary": summary,
-        "dataset_return_mean": data_summary.mean,
+        "dataset_clean_return_mean": data_summary.mean,
     });
     let path = write_json(&args.model.world_model, "bc", &report)?;
     println!(
@@ -350,8 +359,8 @@ fn bc(args: &BcArgs) -> anyhow::Result<()> {
         fit.train_mse, fit.held_out_mse, fit.mean_action_mse
     );
     println!(
-        "  from pixels ({} episodes, deterministic reward): mean {:.1}, CVaR_0.7 {:.1}{}; dataset \
-         episodes' mean return {:.1}",
+        "  from pixels ({} episodes, deterministic reward): mean {:.1}, CVaR_0.7 {:.1}{}; the dataset's \
+         episodes on the same reward: mean {:.1}",
         returns.len(),
         summary.mean,
         summary.cvar_0_7,
@@ -541,7 +550,8 @@ fn agent_reward(args: &AgentRewardArgs) -> anyhow::Result<()> {
     let mean_return = returns.iter().sum::<f64>() / n.max(1) as f64;
     let report = serde_json::json!({
         "run": args.run, "algo": inputs.algo.name(), "episodes": n, "seed": args.seed,
-        "mean_return": mean_return, "returns": returns, "table": table,
+        "mean_return": mean_return, "returns": returns,
+        "lengths": episodes.iter().map(|e| e.length).collect::<Vec<_>>(), "table": table,
     });
     let path = write_json(&args.run, "agent_reward", &report)?;
     println!(
