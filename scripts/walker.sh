@@ -10,7 +10,7 @@
 #
 #   scripts/walker.sh                         # everything (days of a 2-core machine; see docs/walker.md)
 #   DATASETS=medium scripts/walker.sh         # one dataset
-#   UNTIL=world-model scripts/walker.sh       # stop after the world models (and probe them)
+#   UNTIL=world-model scripts/walker.sh       # stop after the world models and their probes
 #   ALGOS=lodac,lodac-neutral scripts/walker.sh
 #   SEED=1 scripts/walker.sh                  # another seed (its own datasets, models and agents)
 #
@@ -40,24 +40,28 @@ if [[ -f "$SAC_RUN/config.toml" ]]; then resume=(--resume); else resume=(); fi
   "${resume[@]}" 2>&1 | tee -a "$LOGS/behaviour.log"
 
 for dataset in $DATASETS; do
+  # 2. The dataset: 100K transitions from the SAC run (sampled behaviour actions), App. B's stochastic
+  #    reward. The world model and agents below are addressed by its episode bytes (`--dataset-dir`).
+  data="data/walker_walk/$dataset-stochastic"
+  [[ "$SEED" == 0 ]] || data="$data-seed$SEED"
+  if [[ ! -f "$data/manifest.json" ]]; then
+    "$LODAC" dataset make --task walker_walk --kind "$dataset" --from "$SAC_RUN" --transitions 100000 \
+      --stochastic --set run.seed="$SEED" --out "$data" 2>&1 | tee -a "$LOGS/$dataset-seed$SEED.log"
+  fi
   record="$LOGS/$dataset-seed$SEED.json"
-  until_args=()
-  [[ -n "$UNTIL" ]] && until_args=(--until "$UNTIL")
-  # 2-3. The dataset (100K transitions, sampled behaviour actions, App. B stochastic reward) and its
-  #      world model, then the probes of that model (docs/walker.md, "Probes").
-  "$LODAC" pipeline --task walker_walk --dataset "$dataset" --algo "$ALGOS" --preset cpu \
-    --behaviour-run "$SAC_RUN" --set run.seed="$SEED" --until world-model --record "$record" \
-    2>&1 | tee -a "$LOGS/$dataset-seed$SEED.log"
+  pipeline=("$LODAC" pipeline --task walker_walk --dataset-dir "$data" --algo "$ALGOS" --preset cpu
+    --set run.seed="$SEED" --record "$record")
+  # 3. Its world model (one per dataset, shared by every agent), then the probes of that model
+  #    (docs/walker.md, "The probes").
+  "${pipeline[@]}" --until world-model 2>&1 | tee -a "$LOGS/$dataset-seed$SEED.log"
   wm=$(python3 -c 'import json,sys; print(next(s["dir"] for s in json.load(open(sys.argv[1]))["stages"] if s["stage"] == "world_model"))' "$record")
-  for probe in actions position; do
+  for probe in actions position bc; do
     [[ -f "$wm/probe/$probe.json" ]] || "$LODAC" probe "$probe" --world-model "$wm" 2>&1 | tee -a "$LOGS/$dataset-seed$SEED.log"
   done
-  [[ -f "$wm/probe/bc.json" ]] || "$LODAC" probe bc --world-model "$wm" 2>&1 | tee -a "$LOGS/$dataset-seed$SEED.log"
-  [[ "$UNTIL" == "world-model" || "$UNTIL" == "dataset" || "$UNTIL" == "behaviour" ]] && continue
-  # 4-5. The agents (two at a time, `pipeline.parallel_agents`) and their 100-episode evaluations.
-  "$LODAC" pipeline --task walker_walk --dataset "$dataset" --algo "$ALGOS" --preset cpu \
-    --behaviour-run "$SAC_RUN" --set run.seed="$SEED" --record "$record" "${until_args[@]}" \
-    2>&1 | tee -a "$LOGS/$dataset-seed$SEED.log"
+  [[ -n "$UNTIL" ]] && continue
+  # 4-5. The agents (two at a time, `pipeline.parallel_agents`), their 100-episode evaluations, and the
+  #      model's reward along each agent's own episodes.
+  "${pipeline[@]}" 2>&1 | tee -a "$LOGS/$dataset-seed$SEED.log"
   for agent in $(python3 -c 'import json,sys; print(" ".join(s["dir"] for s in json.load(open(sys.argv[1]))["stages"] if s["stage"].startswith("agent:")))' "$record"); do
     [[ -f "$agent/probe/agent_reward.json" ]] || "$LODAC" probe agent-reward --run "$agent" 2>&1 | tee -a "$LOGS/$dataset-seed$SEED.log"
   done

@@ -1,7 +1,7 @@
 //! `lodac pipeline --preset debug` end to end with LODAC, LOMPO, COMBO and LODAC-O: every stage runs, the
 //! results table is printed, and a second invocation reuses every finished stage while a changed LODAC
 //! setting retrains only LODAC; two agents at a time give the same numbers; `--behaviour-run` takes an
-//! existing SAC run instead of training one.
+//! existing SAC run instead of training one; `--dataset-dir` takes an existing dataset folder.
 
 mod common;
 
@@ -122,4 +122,105 @@ fn debug_pipeline_runs_every_stage_and_reuses_finished_ones() {
         "{}",
         common::stderr(&out)
     );
+}
+
+/// `--dataset-dir`: an existing dataset, stages addressed by its episode bytes (a copy of the folder
+/// reuses the same world model); `--until world-model` stops there and a later run continues;
+/// `--record` names every stage's folder.
+#[test]
+fn a_given_dataset_folder_is_addressed_by_its_episodes() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let runs = format!("run.runs_dir={}", tmp.path().display());
+    let data = tmp.path().join("data");
+    ok(lodac(&[
+        "dataset",
+        "make",
+        "--task",
+        "point_mass_risky",
+        "--policy",
+        "random",
+        "--transitions",
+        "300",
+        "--reference-episodes",
+        "2",
+        "--out",
+        data.to_str().expect("utf8"),
+    ]));
+    let record = tmp.path().join("record.json");
+    let run = |dir: &std::path::Path, extra: &[&str]| {
+        let mut args = vec![
+            "pipeline",
+            "--task",
+            "point_mass_risky",
+            "--dataset-dir",
+            dir.to_str().expect("utf8"),
+            "--algo",
+            "lompo",
+            "--preset",
+            "debug",
+            "--set",
+            &runs,
+            "--record",
+            record.to_str().expect("utf8"),
+        ];
+        args.extend_from_slice(extra);
+        lodac(&args)
+    };
+    let first = stdout(&ok(run(&data, &["--until", "world-model"])));
+    assert!(first.contains("(given)"), "{first}");
+    assert!(first.contains("world_model"), "{first}");
+    assert!(
+        !first.contains("agent:lompo"),
+        "stopped before the agents:\n{first}"
+    );
+    let recorded: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&record).expect("record")).expect("json");
+    let stages = recorded["stages"].as_array().expect("stages");
+    assert_eq!(stages.len(), 2, "{stages:?}");
+    let wm = stages[1]["dir"].as_str().expect("dir").to_string();
+
+    // A copy of the folder elsewhere: the same world model, reused; then the agent.
+    let copy = tmp.path().join("copy");
+    std::fs::create_dir_all(&copy).expect("mkdir");
+    for entry in std::fs::read_dir(&data).expect("ls") {
+        let path = entry.expect("entry").path();
+        std::fs::copy(&path, copy.join(path.file_name().expect("name"))).expect("copy");
+    }
+    let second = stdout(&ok(run(&copy, &[])));
+    assert!(second.contains("agent:lompo"), "{second}");
+    let recorded: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&record).expect("record")).expect("json");
+    let stages = recorded["stages"].as_array().expect("stages");
+    assert_eq!(stages[1]["dir"].as_str(), Some(wm.as_str()));
+    assert_eq!(stages[1]["reused"], true);
+    assert_eq!(recorded["reports"].as_array().expect("reports").len(), 1);
+
+    // Another task's data, and --dataset-dir with --behaviour-run, are refused.
+    let out = lodac(&[
+        "pipeline",
+        "--task",
+        "cartpole_swingup",
+        "--dataset-dir",
+        data.to_str().expect("utf8"),
+        "--preset",
+        "debug",
+        "--set",
+        &runs,
+    ]);
+    assert!(!out.status.success());
+    assert!(
+        common::stderr(&out).contains("not of --task cartpole_swingup"),
+        "{}",
+        common::stderr(&out)
+    );
+    let out = lodac(&[
+        "pipeline",
+        "--task",
+        "point_mass_risky",
+        "--dataset-dir",
+        data.to_str().expect("utf8"),
+        "--behaviour-run",
+        data.to_str().expect("utf8"),
+    ]);
+    assert!(!out.status.success());
 }
