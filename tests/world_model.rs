@@ -249,3 +249,44 @@ fn refuses_a_dataset_made_with_another_task_revision() {
     let out = ok(lodac(&["dataset", "inspect", data_s]));
     assert!(stdout(&out).contains("warning:"), "{}", stdout(&out));
 }
+
+/// A run driven to NaN (learning rate 1) stops, names the last good checkpoint only if one exists,
+/// and otherwise says that none has been written yet.
+#[test]
+fn divergence_names_the_last_good_checkpoint_or_says_there_is_none() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let data = tmp.path().join("data");
+    make_random_dataset(&data, 200, 2);
+    for (name, every) in [("early", "1"), ("never", "0")] {
+        let run = tmp.path().join(name);
+        let out = lodac(&[
+            "world-model",
+            "train",
+            "--dataset",
+            data.to_str().expect("utf8"),
+            "--preset",
+            "debug",
+            "--set",
+            "world_model.lr=1",
+            "--set",
+            &format!("world_model.checkpoint_every={every}"),
+            "--run-dir",
+            run.to_str().expect("utf8"),
+        ]);
+        assert!(!out.status.success(), "{name}: lr 1 did not diverge");
+        let err = stderr(&out);
+        let checkpoint = run.join("checkpoints/world_model.safetensors");
+        if checkpoint.is_file() {
+            assert!(err.contains("the last good checkpoint is"), "{name}: {err}");
+        } else {
+            assert!(
+                err.contains("no checkpoint has been written yet"),
+                "{name}: {err}"
+            );
+            assert!(
+                !err.contains("the last good checkpoint is"),
+                "{name}: {err}"
+            );
+        }
+    }
+}

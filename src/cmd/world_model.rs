@@ -308,14 +308,27 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
         let sample = dataset.sample_sequences(&mut rng, wm.batch, wm.seq_len)?;
         let batch = WmBatch::from(&sample);
         let m = learner.train_step(&batch, &mut rng).map_err(|e| {
-            anyhow::anyhow!("{e}; the last good checkpoint is {}", checkpoint.display())
+            if checkpoint.is_file() {
+                anyhow::anyhow!(
+                    "{e}; the last good checkpoint is {} (`--resume` continues from it, e.g. with a \
+                     lower `world_model.lr`)",
+                    checkpoint.display()
+                )
+            } else {
+                anyhow::anyhow!(
+                    "{e}; no checkpoint has been written yet (the first comes at step {}), so start \
+                     again with other settings (`--force`), e.g. a lower `world_model.lr`",
+                    if wm.checkpoint_every > 0 { wm.checkpoint_every } else { wm.steps }
+                )
+            }
         })?;
         let step = learner.step;
         let rate = (step - first_step) as f64 / started.elapsed().as_secs_f64().max(1e-9);
         log_metrics(&mut metrics, step, &m, rate)?;
         progress.set_position(step);
         progress.set_message(format!("loss {:.1} kl {:.2}", m.loss, m.kl));
-        if step % wm.image_every == 0 || step == wm.steps {
+        // 0 means never (`image_every`) and only at the end (`checkpoint_every`).
+        if wm.image_every > 0 && (step.is_multiple_of(wm.image_every) || step == wm.steps) {
             let context = 5.min(wm.seq_len - 1);
             let mut rng = wm_seeds.child("open_loop").index(step).rng();
             let prediction = open_loop(learner.model(), &batch, context, &mut rng, &device);
@@ -323,7 +336,10 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
             metrics.image("open_loop", step, width as u32, height as u32, &rgb)?;
         }
         let stopping = args.stop_after.is_some_and(|n| step - first_step >= n);
-        if step % wm.checkpoint_every == 0 || step == wm.steps || stopping {
+        if (wm.checkpoint_every > 0 && step.is_multiple_of(wm.checkpoint_every))
+            || step == wm.steps
+            || stopping
+        {
             metrics.flush()?;
             learner.save(&checkpoint)?;
             run_dir.write_seeds(&seeds)?;

@@ -229,9 +229,16 @@ pub fn train_offline(
             let metrics = agent.update(&real, &model);
             let updates = agent.updates();
             if let Some((tag, value)) = metrics.iter().find(|(_, v)| !v.is_finite()) {
+                if ck_path.is_file() {
+                    bail!(
+                        "update {updates}: {tag} = {value}; the last good checkpoint is {} \
+                         (`--resume` continues from it)",
+                        ck_path.display()
+                    );
+                }
                 bail!(
-                    "update {updates}: {tag} = {value}; the last good checkpoint is {}",
-                    ck_path.display()
+                    "update {updates}: {tag} = {value}; no agent checkpoint has been written yet, so \
+                     start again with other settings (`--force`)"
                 );
             }
             if updates.is_multiple_of(cfg.log_every) {
