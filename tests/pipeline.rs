@@ -132,20 +132,7 @@ fn a_given_dataset_folder_is_addressed_by_its_episodes() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let runs = format!("run.runs_dir={}", tmp.path().display());
     let data = tmp.path().join("data");
-    ok(lodac(&[
-        "dataset",
-        "make",
-        "--task",
-        "point_mass_risky",
-        "--policy",
-        "random",
-        "--transitions",
-        "300",
-        "--reference-episodes",
-        "2",
-        "--out",
-        data.to_str().expect("utf8"),
-    ]));
+    common::make_random_dataset(&data, 300, 2);
     let record = tmp.path().join("record.json");
     let run = |dir: &std::path::Path, extra: &[&str]| {
         let mut args = vec![

@@ -15,20 +15,7 @@ fn probes_a_world_model_and_an_agent() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let path = |p: &str| tmp.path().join(p).to_str().expect("utf8").to_string();
     let (data, wm, agent) = (path("data"), path("wm"), path("agent"));
-    ok(lodac(&[
-        "dataset",
-        "make",
-        "--task",
-        "point_mass_risky",
-        "--policy",
-        "random",
-        "--transitions",
-        "400",
-        "--reference-episodes",
-        "2",
-        "--out",
-        &data,
-    ]));
+    common::make_random_dataset(std::path::Path::new(&data), 400, 2);
     ok(lodac(&[
         "world-model",
         "train",

@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{lodac, ok, stderr, stdout};
+use common::{lodac, make_random_dataset, ok, stderr, stdout};
 
 use std::path::Path;
 
@@ -54,23 +54,6 @@ fn model_tensors(path: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
 }
 
 /// `lodac dataset make` of `transitions` random-policy point_mass_risky transitions into `out`.
-fn make_random_dataset(out: &Path, transitions: u32, reference_episodes: u32) {
-    ok(lodac(&[
-        "dataset",
-        "make",
-        "--task",
-        "point_mass_risky",
-        "--policy",
-        "random",
-        "--transitions",
-        &transitions.to_string(),
-        "--reference-episodes",
-        &reference_episodes.to_string(),
-        "--out",
-        out.to_str().expect("utf8"),
-    ]));
-}
-
 #[test]
 fn trains_checkpoints_and_resumes_exactly() {
     let tmp = tempfile::tempdir().expect("tempdir");

@@ -28,3 +28,22 @@ pub fn ok(out: Output) -> Output {
     assert!(out.status.success(), "{}", stderr(&out));
     out
 }
+
+/// `lodac dataset make` of `transitions` random-policy point_mass_risky transitions into `out`, with
+/// `reference_episodes` episodes per reference return.
+pub fn make_random_dataset(out: &std::path::Path, transitions: u32, reference_episodes: u32) {
+    ok(lodac(&[
+        "dataset",
+        "make",
+        "--task",
+        "point_mass_risky",
+        "--policy",
+        "random",
+        "--transitions",
+        &transitions.to_string(),
+        "--reference-episodes",
+        &reference_episodes.to_string(),
+        "--out",
+        out.to_str().expect("utf8"),
+    ]));
+}

@@ -40,21 +40,6 @@ struct Filtered {
     feat: Vec<f32>,
 }
 
-/// One episode as a `B = 1` world-model batch.
-fn episode_batch(e: &Episode) -> WmBatch {
-    WmBatch {
-        batch: 1,
-        seq_len: e.len(),
-        height: e.height,
-        width: e.width,
-        action_dim: e.action_dim,
-        image: e.image.clone(),
-        action: e.action.clone(),
-        reward: e.reward.clone(),
-        is_first: e.is_first.clone(),
-    }
-}
-
 /// Filter episode `index` with the posterior, its noise from `seeds.index(index)` as in `B_latent`.
 fn filter_episode(
     model: &WorldModel,
@@ -63,7 +48,7 @@ fn filter_episode(
     seeds: &SeedTree,
     device: &Device,
 ) -> Filtered {
-    let batch = episode_batch(episode);
+    let batch = WmBatch::from(episode);
     let noise = standard_normal(
         &mut seeds.index(index as u64).rng(),
         batch.seq_len * model.rssm.stoch_size(),

@@ -3,55 +3,30 @@
 //! (reproducible, independent of which episodes run together), and exact resume of the loop, driven
 //! by a small deterministic test agent.
 
-use std::sync::Mutex;
+mod common;
 
 use lodac_algos::offline::{
     OfflineConfig, OfflineRun, RolloutPolicy, evaluate_policy, latent_buffer, push_rollout,
     synthetic_rollout, train_offline,
 };
-use lodac_algos::world_model::{WorldModelConfig, WorldModelLearner};
 use lodac_algos::{HostBatch, LatentAgent, Metric, ReplayBuffer};
 use lodac_core::SeedTree;
-use lodac_data::{Dataset, collect_episodes};
+use lodac_data::Dataset;
 use lodac_envs::EnvConfig;
 use lodac_nn::{CheckpointError, CheckpointReader, CheckpointWriter, WorldModel, default_device};
 use rand::RngExt;
 use rand::rngs::ChaCha8Rng;
 
-static SEED_LOCK: Mutex<()> = Mutex::new(());
-
 fn env() -> EnvConfig {
-    EnvConfig {
-        episode_steps: Some(12),
-        ..EnvConfig::default()
-    }
+    common::small_env()
 }
 
 fn dataset(transitions: usize) -> Dataset {
-    let config = env();
-    let episodes = collect_episodes(
-        || lodac_envs::make(&config.task, &config),
-        |i| {
-            let mut rng = SeedTree::new(9).index(i).rng();
-            Box::new(move |_obs: &lodac_envs::Observation| {
-                (0..2).map(|_| rng.random_range(-1.0f32..=1.0)).collect()
-            })
-        },
-        transitions,
-        &SeedTree::new(4),
-    )
-    .expect("episodes");
-    Dataset::from_episodes(episodes).expect("dataset")
+    common::random_action_dataset(transitions)
 }
 
 fn model() -> WorldModel {
-    let _g = SEED_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-    let device = default_device();
-    lodac_nn::seeded(&device, 5, || {
-        WorldModelLearner::new(WorldModelConfig::debug(), 2, &device).expect("learner")
-    })
-    .model()
-    .clone()
+    common::debug_world_model()
 }
 
 fn all_rows(b: &ReplayBuffer) -> HostBatch {

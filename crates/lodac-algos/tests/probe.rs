@@ -3,55 +3,30 @@
 //! probe's reconstructions (the same as `open_loop`'s posterior part), behaviour cloning on features
 //! that do and do not determine the action, and the evaluation path replaying a dataset episode.
 
-use std::sync::Mutex;
+mod common;
 
 use lodac_algos::offline::{evaluate_policy, latent_buffer};
 use lodac_algos::probe::{
     BcConfig, ProbeActions, action_sensitivity, behaviour_cloning, position_errors,
 };
-use lodac_algos::world_model::{WmBatch, WorldModelConfig, WorldModelLearner, open_loop};
+use lodac_algos::world_model::{WmBatch, open_loop};
 use lodac_algos::{HostBatch, ReplayBuffer};
 use lodac_core::SeedTree;
-use lodac_data::{Dataset, collect_episodes};
+use lodac_data::Dataset;
 use lodac_envs::EnvConfig;
 use lodac_nn::{WorldModel, default_device};
 use rand::RngExt;
 
-static SEED_LOCK: Mutex<()> = Mutex::new(());
-
 fn env() -> EnvConfig {
-    EnvConfig {
-        episode_steps: Some(12),
-        ..EnvConfig::default()
-    }
+    common::small_env()
 }
 
-/// Random-action point_mass_risky episodes of 12 steps; episode `i` resets from `SeedTree::new(4).index(i)`.
 fn dataset(transitions: usize) -> Dataset {
-    let config = env();
-    let episodes = collect_episodes(
-        || lodac_envs::make(&config.task, &config),
-        |i| {
-            let mut rng = SeedTree::new(9).index(i).rng();
-            Box::new(move |_obs: &lodac_envs::Observation| {
-                (0..2).map(|_| rng.random_range(-1.0f32..=1.0)).collect()
-            })
-        },
-        transitions,
-        &SeedTree::new(4),
-    )
-    .expect("episodes");
-    Dataset::from_episodes(episodes).expect("dataset")
+    common::random_action_dataset(transitions)
 }
 
 fn model() -> WorldModel {
-    let _g = SEED_LOCK.lock().unwrap_or_else(|e| e.into_inner());
-    let device = default_device();
-    lodac_nn::seeded(&device, 5, || {
-        WorldModelLearner::new(WorldModelConfig::debug(), 2, &device).expect("learner")
-    })
-    .model()
-    .clone()
+    common::debug_world_model()
 }
 
 #[test]
@@ -100,17 +75,7 @@ fn position_probe_matches_the_posterior_reconstructions_of_open_loop() {
     assert_eq!(p.bins.len(), t.div_ceil(4));
     // Independent: open_loop with the whole episode but its last row as context draws the same
     // posterior noise (episode 0's stream) and decodes the same features.
-    let batch = WmBatch {
-        batch: 1,
-        seq_len: t,
-        height: e.height,
-        width: e.width,
-        action_dim: e.action_dim,
-        image: e.image.clone(),
-        action: e.action.clone(),
-        reward: e.reward.clone(),
-        is_first: e.is_first.clone(),
-    };
+    let batch = WmBatch::from(e);
     let mut rng = seeds.child("posterior").index(0).rng();
     let ol = open_loop(&model, &batch, t - 1, &mut rng, &device);
     let frame = e.height * e.width * 3;

@@ -62,6 +62,23 @@ impl From<&lodac_data::SequenceBatch> for WmBatch {
     }
 }
 
+impl From<&lodac_data::Episode> for WmBatch {
+    /// One whole episode as a `B = 1` batch (`T` = its rows).
+    fn from(e: &lodac_data::Episode) -> Self {
+        Self {
+            batch: 1,
+            seq_len: e.len(),
+            height: e.height,
+            width: e.width,
+            action_dim: e.action_dim,
+            image: e.image.clone(),
+            action: e.action.clone(),
+            reward: e.reward.clone(),
+            is_first: e.is_first.clone(),
+        }
+    }
+}
+
 impl WmBatch {
     /// Check that every buffer has the length its shape says.
     pub fn check(&self) -> Result<(), String> {

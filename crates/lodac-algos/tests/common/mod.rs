@@ -258,3 +258,42 @@ pub fn check_resume_equals_uninterrupted<A: LatentAgent>(
     assert_eq!(act_a, c.act(&FEAT, 2), "resumed rollout actions differ");
     assert_eq!(c.updates(), 8);
 }
+
+/// point_mass_risky with 12-step episodes: the world-model and Algorithm 1 tests' environment.
+pub fn small_env() -> lodac_envs::EnvConfig {
+    lodac_envs::EnvConfig {
+        episode_steps: Some(12),
+        ..lodac_envs::EnvConfig::default()
+    }
+}
+
+/// Uniformly random-action episodes of [`small_env`]; episode `i` resets from
+/// `SeedTree::new(4).index(i)` and draws its actions from `SeedTree::new(9).index(i)`.
+pub fn random_action_dataset(transitions: usize) -> lodac_data::Dataset {
+    let config = small_env();
+    let episodes = lodac_data::collect_episodes(
+        || lodac_envs::make(&config.task, &config),
+        |i| {
+            let mut rng = SeedTree::new(9).index(i).rng();
+            Box::new(move |_obs: &lodac_envs::Observation| {
+                (0..2).map(|_| rng.random_range(-1.0f32..=1.0)).collect()
+            })
+        },
+        transitions,
+        &SeedTree::new(4),
+    )
+    .expect("episodes");
+    lodac_data::Dataset::from_episodes(episodes).expect("dataset")
+}
+
+/// An untrained `debug` world model for 2-d actions, its parameters drawn from seed 5.
+pub fn debug_world_model() -> lodac_nn::WorldModel {
+    use lodac_algos::world_model::{WorldModelConfig, WorldModelLearner};
+    let _g = rng_lock();
+    let device = default_device();
+    lodac_nn::seeded(&device, 5, || {
+        WorldModelLearner::new(WorldModelConfig::debug(), 2, &device).expect("learner")
+    })
+    .model()
+    .clone()
+}
