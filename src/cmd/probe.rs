@@ -173,6 +173,21 @@ fn dataset_name(args: &ModelArgs, trained: &TrainedWorldModel) -> String {
         .to_string()
 }
 
+/// Write a world-model probe's `result` with the model, dataset and seed it was measured on as
+/// `probe/{name}.json` in the world-model run; returns the path.
+fn write_model_report(
+    args: &ModelArgs,
+    trained: &TrainedWorldModel,
+    name: &str,
+    result: &impl Serialize,
+) -> anyhow::Result<PathBuf> {
+    let report = serde_json::json!({
+        "world_model": args.world_model, "dataset": dataset_name(args, trained),
+        "seed": args.seed, "result": result,
+    });
+    write_json(&args.world_model, name, &report)
+}
+
 fn actions(args: &ActionsArgs) -> anyhow::Result<()> {
     let device = lodac_nn::default_device();
     let (trained, dataset) = open(&args.model, &device)?;
@@ -187,11 +202,7 @@ fn actions(args: &ActionsArgs) -> anyhow::Result<()> {
         &device,
     )
     .map_err(anyhow::Error::msg)?;
-    let report = serde_json::json!({
-        "world_model": args.model.world_model, "dataset": dataset_name(&args.model, &trained),
-        "seed": args.model.seed, "result": result,
-    });
-    let path = write_json(&args.model.world_model, "actions", &report)?;
+    let path = write_model_report(&args.model, &trained, "actions", &result)?;
     println!(
         "action sensitivity: {} starts from {} episodes; feature distance scale: random pairs {:.3}, \
          one real step {:.3}",
@@ -252,11 +263,7 @@ fn position(args: &PositionArgs) -> anyhow::Result<()> {
         &device,
     )
     .map_err(anyhow::Error::msg)?;
-    let report = serde_json::json!({
-        "world_model": args.model.world_model, "dataset": dataset_name(&args.model, &trained),
-        "seed": args.model.seed, "result": result,
-    });
-    let path = write_json(&args.model.world_model, "position", &report)?;
+    let path = write_model_report(&args.model, &trained, "position", &result)?;
     println!(
         "errors by position: {} whole episodes filtered with the posterior",
         result.episodes
