@@ -14,7 +14,11 @@ use lodac_eval::plot::{Marker, histogram_png};
 use lodac_eval::report::{ReturnSummary, summarize};
 use serde::{Deserialize, Serialize};
 
-use crate::cmd::agent::{build_agent, dataset_env, read_inputs};
+use lodac_algos::LatentAgent;
+
+use crate::cmd::agent::{AgentInputs, build_agent, dataset_env, read_inputs};
+use crate::cmd::world_model::TrainedWorldModel;
+use crate::config::LodacConfig;
 
 /// Arguments of `lodac eval`.
 #[derive(Debug, Args)]
@@ -89,20 +93,25 @@ pub fn cell(x: Option<f64>) -> String {
     x.map_or("-".to_string(), |v| format!("{v:.1}"))
 }
 
-/// Run `lodac eval`.
-pub fn run(args: EvalArgs) -> anyhow::Result<()> {
-    let report = evaluate(&args)?;
-    print_report(&report, &args.run);
-    Ok(())
+/// A trained agent with everything it was trained on.
+pub struct LoadedAgent {
+    /// Its `inputs.json`.
+    pub inputs: AgentInputs,
+    /// Its resolved configuration.
+    pub config: LodacConfig,
+    /// Its world model.
+    pub trained: TrainedWorldModel,
+    /// Its dataset's manifest (checked against the task revision), if the dataset has one.
+    pub manifest: Option<Manifest>,
+    /// The agent, loaded from `checkpoints/agent.safetensors`.
+    pub agent: Box<dyn LatentAgent>,
 }
 
-/// Evaluate an agent run and write `eval/` in it; returns the report.
-pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
-    anyhow::ensure!(args.episodes >= 1, "--episodes must be >= 1");
-    let inputs = read_inputs(&args.run)?;
-    let config = crate::config::load_run_config(&args.run)?;
-    let device = lodac_nn::default_device();
-    let trained = crate::cmd::world_model::load_trained(&inputs.world_model, &device)?;
+/// Load the agent of a `lodac agent train` run directory, its world model and its dataset's manifest.
+pub fn load_agent(run: &Path, device: &lodac_nn::Device) -> anyhow::Result<LoadedAgent> {
+    let inputs = read_inputs(run)?;
+    let config = crate::config::load_run_config(run)?;
+    let trained = crate::cmd::world_model::load_trained(&inputs.world_model, device)?;
     let manifest_path = inputs.dataset.join("manifest.json");
     let manifest = if manifest_path.is_file() {
         let manifest = Manifest::read(&manifest_path)?;
@@ -115,11 +124,38 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     let feat_dim = model.rssm.deter_size() + model.rssm.stoch_size();
     let action_dim = model.rssm.action_size();
     let seeds = SeedTree::new(config.run.seed).child("agent");
-    let (mut agent, _) = build_agent(inputs.algo, &config, feat_dim, action_dim, &seeds, &device)?;
-    let ck = agent_checkpoint(&args.run);
-    let reader = lodac_nn::CheckpointReader::open(&ck)
-        .with_context(|| format!("{}: no trained agent", args.run.display()))?;
+    let (mut agent, _) = build_agent(inputs.algo, &config, feat_dim, action_dim, &seeds, device)?;
+    let reader = lodac_nn::CheckpointReader::open(agent_checkpoint(run))
+        .with_context(|| format!("{}: no trained agent", run.display()))?;
     agent.load_from_checkpoint(&reader)?;
+    Ok(LoadedAgent {
+        inputs,
+        config,
+        trained,
+        manifest,
+        agent,
+    })
+}
+
+/// Run `lodac eval`.
+pub fn run(args: EvalArgs) -> anyhow::Result<()> {
+    let report = evaluate(&args)?;
+    print_report(&report, &args.run);
+    Ok(())
+}
+
+/// Evaluate an agent run and write `eval/` in it; returns the report.
+pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
+    anyhow::ensure!(args.episodes >= 1, "--episodes must be >= 1");
+    let device = lodac_nn::default_device();
+    let LoadedAgent {
+        inputs,
+        config,
+        trained,
+        manifest,
+        agent,
+    } = load_agent(&args.run, &device)?;
+    let model = &trained.model;
     let reference = manifest.as_ref().and_then(|m| {
         let r = m.reference_returns;
         r.random.zip(r.expert)

@@ -176,8 +176,9 @@ pub fn run_pipeline(args: &PipelineArgs) -> anyhow::Result<PipelineResult> {
     let mut stages = Vec::new();
     let seed = config.run.seed;
 
-    // 1-2. The behaviour policy and the dataset, or a given dataset folder.
-    let (dataset_key, dataset_dir) = match &args.dataset_dir {
+    // 1-2. The behaviour policy and the dataset, or a given dataset folder; `None` when `--until`
+    // stops before the world model.
+    let found = match &args.dataset_dir {
         Some(dir) => {
             let key = given_dataset_key(dir, &args.task)?;
             println!("[pipeline] dataset: {} (given)", dir.display());
@@ -187,26 +188,19 @@ pub fn run_pipeline(args: &PipelineArgs) -> anyhow::Result<PipelineResult> {
                 reused: true,
                 secs: 0.0,
             });
-            if matches!(
+            let stop = matches!(
                 args.until,
                 Some(UntilStage::Behaviour | UntilStage::Dataset)
-            ) {
-                return Ok(PipelineResult {
-                    stages,
-                    reports: Vec::new(),
-                });
-            }
-            (key, dir.clone())
+            );
+            (!stop).then(|| (key, dir.clone()))
         }
-        None => match behaviour_and_dataset(args, &config, &root, &mut stages)? {
-            Some(found) => found,
-            None => {
-                return Ok(PipelineResult {
-                    stages,
-                    reports: Vec::new(),
-                });
-            }
-        },
+        None => behaviour_and_dataset(args, &config, &root, &mut stages)?,
+    };
+    let Some((dataset_key, dataset_dir)) = found else {
+        return Ok(PipelineResult {
+            stages,
+            reports: Vec::new(),
+        });
     };
 
     // 3. World model.
@@ -447,8 +441,12 @@ fn behaviour_and_dataset(
 /// wherever it was made (`lodac dataset make`, a copy, a V-D4RL folder). Its manifest's task, if it has
 /// one, must be `task`.
 fn given_dataset_key(dir: &Path, task: &str) -> anyhow::Result<serde_json::Value> {
-    let dataset = crate::datasets::load_dataset(dir)?;
-    if let Some(m) = dataset.manifest() {
+    // Only the manifest and the file bytes are read here: the world model stage loads (and checks) the
+    // episodes themselves when it trains.
+    let manifest_path = dir.join("manifest.json");
+    if manifest_path.is_file() {
+        let m = lodac_data::Manifest::read(&manifest_path)?;
+        crate::datasets::check_task_revision(&m, dir)?;
         anyhow::ensure!(
             m.task == task,
             "--dataset-dir {}: a dataset of `{}`, not of --task {task}",
@@ -456,15 +454,13 @@ fn given_dataset_key(dir: &Path, task: &str) -> anyhow::Result<serde_json::Value
             m.task
         );
     }
-    let mut files: Vec<&PathBuf> = dataset.files().iter().collect();
-    files.sort();
     let mut digest = String::new();
-    for f in files {
+    for f in lodac_data::Dataset::episode_files(dir)? {
         let name = f
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default();
-        digest += &format!("{name}:{}\n", lodac_core::fs::sha256_file(f)?);
+        digest += &format!("{name}:{}\n", lodac_core::fs::sha256_file(&f)?);
     }
     Ok(serde_json::json!({
         "stage": "dataset", "episodes_sha256": lodac_core::fs::sha256_hex(digest),

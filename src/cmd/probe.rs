@@ -6,20 +6,21 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use clap::{Args, Subcommand};
-use lodac_algos::offline::{agent_checkpoint, evaluate_policy, latent_buffer};
+use lodac_algos::offline::{evaluate_policy, latent_buffer};
 use lodac_algos::probe::{
-    BcConfig, ProbeActions, action_sensitivity, behaviour_cloning, position_errors,
+    BcConfig, ProbeActions, action_sensitivity, behaviour_cloning, position_errors, reward_means,
 };
-use lodac_algos::world_model::imagine;
+use lodac_algos::world_model::{PairMoments, imagine};
 use lodac_core::SeedTree;
-use lodac_data::{Dataset, Manifest};
+use lodac_data::Dataset;
 use lodac_envs::episode_seeds;
 use lodac_eval::report::summarize;
 use lodac_nn::{Tensor, TensorData};
 use serde::Serialize;
 
-use crate::cmd::agent::{build_agent, dataset_env, read_inputs};
-use crate::cmd::world_model::{TrainedWorldModel, load_trained};
+use crate::cmd::agent::dataset_env;
+use crate::cmd::eval::{LoadedAgent, load_agent};
+use crate::cmd::world_model::{TrainedWorldModel, load_with_dataset};
 
 /// `lodac probe ...`
 #[derive(Debug, Subcommand)]
@@ -133,26 +134,12 @@ pub fn run(command: ProbeCommand) -> anyhow::Result<()> {
     }
 }
 
-/// The model, its dataset (checked against the task revision) and the probe's seed node.
+/// The probed model and its dataset (`--dataset`, or the training data), checked.
 fn open(
     args: &ModelArgs,
     device: &lodac_nn::Device,
-) -> anyhow::Result<(TrainedWorldModel, Dataset)> {
-    let trained = load_trained(&args.world_model, device)?;
-    let folder = args
-        .dataset
-        .clone()
-        .unwrap_or_else(|| trained.dataset.clone());
-    let dataset = crate::datasets::load_dataset(&folder)?;
-    anyhow::ensure!(
-        dataset.action_dim() == trained.model.rssm.action_size(),
-        "{}: actions of size {}, the world model {} takes {}",
-        folder.display(),
-        dataset.action_dim(),
-        args.world_model.display(),
-        trained.model.rssm.action_size()
-    );
-    Ok((trained, dataset))
+) -> anyhow::Result<(TrainedWorldModel, Dataset, PathBuf)> {
+    load_with_dataset(&args.world_model, args.dataset.as_deref(), device)
 }
 
 /// Write `value` as `dir/probe/{name}.json`; returns the path.
@@ -165,32 +152,23 @@ fn write_json(dir: &Path, name: &str, value: &impl Serialize) -> anyhow::Result<
     Ok(path)
 }
 
-fn dataset_name(args: &ModelArgs, trained: &TrainedWorldModel) -> String {
-    args.dataset
-        .clone()
-        .unwrap_or_else(|| trained.dataset.clone())
-        .display()
-        .to_string()
-}
-
 /// Write a world-model probe's `result` with the model, dataset and seed it was measured on as
 /// `probe/{name}.json` in the world-model run; returns the path.
 fn write_model_report(
     args: &ModelArgs,
-    trained: &TrainedWorldModel,
+    folder: &Path,
     name: &str,
     result: &impl Serialize,
 ) -> anyhow::Result<PathBuf> {
     let report = serde_json::json!({
-        "world_model": args.world_model, "dataset": dataset_name(args, trained),
-        "seed": args.seed, "result": result,
+        "world_model": args.world_model, "dataset": folder, "seed": args.seed, "result": result,
     });
     write_json(&args.world_model, name, &report)
 }
 
 fn actions(args: &ActionsArgs) -> anyhow::Result<()> {
     let device = lodac_nn::default_device();
-    let (trained, dataset) = open(&args.model, &device)?;
+    let (trained, dataset, folder) = open(&args.model, &device)?;
     let seeds = SeedTree::new(args.model.seed).child("probe_actions");
     let result = action_sensitivity(
         &trained.model,
@@ -202,7 +180,7 @@ fn actions(args: &ActionsArgs) -> anyhow::Result<()> {
         &device,
     )
     .map_err(anyhow::Error::msg)?;
-    let path = write_model_report(&args.model, &trained, "actions", &result)?;
+    let path = write_model_report(&args.model, &folder, "actions", &result)?;
     println!(
         "action sensitivity: {} starts from {} episodes; feature distance scale: random pairs {:.3}, \
          one real step {:.3}",
@@ -252,7 +230,7 @@ fn actions(args: &ActionsArgs) -> anyhow::Result<()> {
 
 fn position(args: &PositionArgs) -> anyhow::Result<()> {
     let device = lodac_nn::default_device();
-    let (trained, dataset) = open(&args.model, &device)?;
+    let (trained, dataset, folder) = open(&args.model, &device)?;
     let seeds = SeedTree::new(args.model.seed).child("probe_position");
     let result = position_errors(
         &trained.model,
@@ -263,7 +241,7 @@ fn position(args: &PositionArgs) -> anyhow::Result<()> {
         &device,
     )
     .map_err(anyhow::Error::msg)?;
-    let path = write_model_report(&args.model, &trained, "position", &result)?;
+    let path = write_model_report(&args.model, &folder, "position", &result)?;
     println!(
         "errors by position: {} whole episodes filtered with the posterior",
         result.episodes
@@ -292,7 +270,7 @@ fn bc(args: &BcArgs) -> anyhow::Result<()> {
         "--hidden needs at least one width, each >= 1"
     );
     let device = lodac_nn::default_device();
-    let (trained, dataset) = open(&args.model, &device)?;
+    let (trained, dataset, folder) = open(&args.model, &device)?;
     let seeds = SeedTree::new(args.model.seed).child("probe_bc");
     let model = &trained.model;
     let mut bar = lodac_log::Progress::new(dataset.num_episodes() as u64, "B_latent");
@@ -350,8 +328,8 @@ fn bc(args: &BcArgs) -> anyhow::Result<()> {
         .collect();
     let data_summary = summarize(&data_returns, None).map_err(|e| anyhow::anyhow!("{e}"))?;
     let report = serde_json::json!({
-        "world_model": args.model.world_model, "dataset": dataset_name(&args.model, &trained),
-        "seed": args.model.seed, "config": config, "fit": fit, "fit_secs": fit_secs,
+        "world_model": args.model.world_model, "dataset": folder, "seed": args.model.seed,
+        "config": config, "fit": fit, "fit_secs": fit_secs,
         "b_latent_transitions": b_latent.len(), "returns": returns, "summary": summary,
         "dataset_clean_return_mean": data_summary.mean,
     });
@@ -380,28 +358,6 @@ fn bc(args: &BcArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Pearson correlation and RMSE of paired values.
-fn pair_stats(pairs: &[(f64, f64)]) -> (f64, f64, f64, f64) {
-    let n = pairs.len().max(1) as f64;
-    let (mx, my) = (
-        pairs.iter().map(|p| p.0).sum::<f64>() / n,
-        pairs.iter().map(|p| p.1).sum::<f64>() / n,
-    );
-    let (mut sxy, mut sxx, mut syy, mut se) = (0.0, 0.0, 0.0, 0.0);
-    for &(x, y) in pairs {
-        sxy += (x - mx) * (y - my);
-        sxx += (x - mx).powi(2);
-        syy += (y - my).powi(2);
-        se += (x - y).powi(2);
-    }
-    let corr = if sxx > 0.0 && syy > 0.0 {
-        sxy / (sxx * syy).sqrt()
-    } else {
-        f64::NAN
-    };
-    (mx, my, (se / n).sqrt(), corr)
-}
-
 /// One row of the agent-reward table.
 #[derive(Clone, Debug, Serialize)]
 struct RewardComparison {
@@ -424,24 +380,17 @@ fn agent_reward(args: &AgentRewardArgs) -> anyhow::Result<()> {
         args.episodes >= 1 && args.horizon >= 1,
         "--episodes and --horizon must be >= 1"
     );
-    let inputs = read_inputs(&args.run)?;
-    let config = crate::config::load_run_config(&args.run)?;
     let device = lodac_nn::default_device();
-    let trained = load_trained(&inputs.world_model, &device)?;
-    let manifest_path = inputs.dataset.join("manifest.json");
-    let manifest = if manifest_path.is_file() {
-        Some(Manifest::read(&manifest_path)?)
-    } else {
-        None
-    };
+    let LoadedAgent {
+        inputs,
+        config,
+        trained,
+        manifest,
+        agent,
+    } = load_agent(&args.run, &device)?;
     let model = &trained.model;
     let (d, s) = (model.rssm.deter_size(), model.rssm.stoch_size());
     let (f, a) = (d + s, model.rssm.action_size());
-    let seeds = SeedTree::new(config.run.seed).child("agent");
-    let (mut agent, _) = build_agent(inputs.algo, &config, f, a, &seeds, &device)?;
-    let reader = lodac_nn::CheckpointReader::open(agent_checkpoint(&args.run))
-        .with_context(|| format!("{}: no trained agent", args.run.display()))?;
-    agent.load_from_checkpoint(&reader)?;
     let probe_seeds = SeedTree::new(args.seed).child("probe");
     let env = dataset_env(&config, manifest.as_ref(), false);
     let reset = episode_seeds(&probe_seeds.child("reset"), args.episodes);
@@ -463,7 +412,7 @@ fn agent_reward(args: &AgentRewardArgs) -> anyhow::Result<()> {
     let row = |call: usize, i: usize| &calls[call][i * f..(i + 1) * f];
 
     // Posterior: the reward head at the feature of observation t + 1 against the reward of step t.
-    let mut posterior = Vec::new();
+    let mut posterior = PairMoments::default();
     for (i, e) in episodes.iter().enumerate() {
         let steps = e.rewards_clean.len();
         let feats: Vec<f32> = (1..steps.min(calls.len()))
@@ -472,22 +421,14 @@ fn agent_reward(args: &AgentRewardArgs) -> anyhow::Result<()> {
         if feats.is_empty() {
             continue;
         }
-        let x = Tensor::<2>::from_data(
-            TensorData::new(feats.clone(), [feats.len() / f, f]),
-            &device,
-        );
-        let pred = model
-            .reward_mean(x)
-            .into_data()
-            .try_into_vec::<f32>()
-            .unwrap_or_default();
+        let pred = reward_means(model, &feats, f, &device);
         for (c, p) in pred.iter().enumerate() {
-            posterior.push((f64::from(*p), f64::from(e.rewards_clean[c])));
+            posterior.add(f64::from(*p), f64::from(e.rewards_clean[c]));
         }
     }
     // Imagined: from the posterior state of observation t, H steps with the agent's mean action; step k
     // against the true reward of step t + k - 1.
-    let mut imagined: Vec<Vec<(f64, f64)>> = vec![Vec::new(); args.horizon];
+    let mut imagined = vec![PairMoments::default(); args.horizon];
     let stride = 10; // every 10th observation of every episode
     let mut starts: Vec<(usize, usize)> = Vec::new();
     for (i, e) in episodes.iter().enumerate() {
@@ -522,31 +463,24 @@ fn agent_reward(args: &AgentRewardArgs) -> anyhow::Result<()> {
             &mut rng,
         );
         for k in 1..=args.horizon {
-            let feats = &rollout.feat[k * m * f..(k + 1) * m * f];
-            let x = Tensor::<2>::from_data(TensorData::new(feats.to_vec(), [m, f]), &device);
-            let pred = model
-                .reward_mean(x)
-                .into_data()
-                .try_into_vec::<f32>()
-                .unwrap_or_default();
+            let pred = reward_means(model, &rollout.feat[k * m * f..(k + 1) * m * f], f, &device);
             for (j, &(i, t)) in chunk.iter().enumerate() {
-                imagined[k - 1].push((
+                imagined[k - 1].add(
                     f64::from(pred[j]),
                     f64::from(episodes[i].rewards_clean[t + k - 1]),
-                ));
+                );
             }
         }
     }
     let mut table = Vec::new();
-    let mut add = |what: String, pairs: &[(f64, f64)]| {
-        let (pm, tm, rmse, corr) = pair_stats(pairs);
+    let mut add = |what: String, pairs: &PairMoments| {
         table.push(RewardComparison {
             what,
-            pairs: pairs.len(),
-            pred_mean: pm,
-            true_mean: tm,
-            rmse,
-            corr,
+            pairs: pairs.count(),
+            pred_mean: pairs.mean_x(),
+            true_mean: pairs.mean_y(),
+            rmse: pairs.rmse(),
+            corr: pairs.corr(),
         });
     };
     add("posterior".into(), &posterior);

@@ -131,14 +131,31 @@ pub fn load_trained(
     })
 }
 
+/// The model of a world-model run and a dataset to measure it on: `dataset`, or the one it was trained
+/// on (checked against the task revision and the model's action size). Returns the folder used too.
+pub fn load_with_dataset(
+    run_dir: &Path,
+    dataset: Option<&Path>,
+    device: &lodac_nn::Device,
+) -> anyhow::Result<(TrainedWorldModel, lodac_data::Dataset, PathBuf)> {
+    let trained = load_trained(run_dir, device)?;
+    let folder = dataset.map_or_else(|| trained.dataset.clone(), Path::to_path_buf);
+    let data = crate::datasets::load_dataset(&folder)?;
+    anyhow::ensure!(
+        data.action_dim() == trained.model.rssm.action_size(),
+        "{}: actions of size {}, the world model {} takes {}",
+        folder.display(),
+        data.action_dim(),
+        run_dir.display(),
+        trained.model.rssm.action_size()
+    );
+    Ok((trained, data, folder))
+}
+
 fn eval(args: EvalArgs) -> anyhow::Result<()> {
     let device = lodac_nn::default_device();
-    let trained = load_trained(&args.run, &device)?;
-    let folder = args
-        .dataset
-        .clone()
-        .unwrap_or_else(|| trained.dataset.clone());
-    let dataset = crate::datasets::load_dataset(&folder)?;
+    let (trained, dataset, folder) =
+        load_with_dataset(&args.run, args.dataset.as_deref(), &device)?;
     anyhow::ensure!(
         args.context >= 1 && args.horizon >= 1,
         "--context and --horizon must be >= 1"

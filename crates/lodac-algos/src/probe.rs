@@ -26,7 +26,7 @@ use lodac_nn::{
 };
 
 use crate::sac::ReplayBuffer;
-use crate::world_model::{WmBatch, encode_with_noise, imagine};
+use crate::world_model::{PairMoments, WmBatch, encode_with_noise, imagine};
 
 /// Posterior features of one episode, on the host.
 struct Filtered {
@@ -70,12 +70,17 @@ fn l2(a: &[f32], b: &[f32]) -> f64 {
         .sqrt()
 }
 
+/// Row `i` of step `k` of a step-major `[steps, n, f]` array.
+fn step_row(feats: &[f32], k: usize, n: usize, f: usize, i: usize) -> &[f32] {
+    &feats[(k * n + i) * f..(k * n + i + 1) * f]
+}
+
 fn host<const D: usize>(x: Tensor<D>) -> Vec<f32> {
     x.into_data().try_into_vec::<f32>().unwrap_or_default()
 }
 
-/// The reward head's mean at `feat` (`[N, F]` row-major).
-fn reward_means(model: &WorldModel, feat: &[f32], f: usize, device: &Device) -> Vec<f32> {
+/// The reward head's mean at `feat` (`[N, F]` row-major, `F = f`); returns `N` values.
+pub fn reward_means(model: &WorldModel, feat: &[f32], f: usize, device: &Device) -> Vec<f32> {
     let n = feat.len() / f.max(1);
     let x = Tensor::<2>::from_data(TensorData::new(feat.to_vec(), [n, f]), device);
     host(model.reward_mean(x))
@@ -277,34 +282,28 @@ pub fn action_sensitivity(
     let mut rows = Vec::new();
     for (c, choice) in ProbeActions::ALL.iter().enumerate() {
         for k in 1..=horizon {
-            fn at(feats: &[f32], k: usize, n: usize, f: usize, i: usize) -> &[f32] {
-                &feats[(k * n + i) * f..(k * n + i + 1) * f]
-            }
+            let at = |c: usize, i: usize| step_row(&imagined[c], k, starts, f, i);
             let step_feats = &imagined[c][k * starts * f..(k + 1) * starts * f];
             let pred = reward_means(model, step_feats, f, device);
-            let (mut sum_pred, mut sum_data, mut sq, mut dist, mut dist_deter, mut dist_rec) =
-                (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+            let mut reward = PairMoments::default();
+            let (mut dist, mut dist_deter, mut dist_rec) = (0.0, 0.0, 0.0);
             for (i, &(j, t)) in picks.iter().enumerate() {
-                let truth = f64::from(episodes[used[j]].reward[t + k]);
-                let p = f64::from(pred[i]);
-                sum_pred += p;
-                sum_data += truth;
-                sq += (p - truth).powi(2);
-                let post = &filtered[j].feat[(t + k) * f..(t + k + 1) * f];
-                dist += l2(at(&imagined[c], k, starts, f, i), post);
-                dist_deter += l2(&at(&imagined[c], k, starts, f, i)[..d], &post[..d]);
-                dist_rec += l2(
-                    at(&imagined[c], k, starts, f, i),
-                    at(&imagined[0], k, starts, f, i),
+                reward.add(
+                    f64::from(pred[i]),
+                    f64::from(episodes[used[j]].reward[t + k]),
                 );
+                let post = &filtered[j].feat[(t + k) * f..(t + k + 1) * f];
+                dist += l2(at(c, i), post);
+                dist_deter += l2(&at(c, i)[..d], &post[..d]);
+                dist_rec += l2(at(c, i), at(0, i));
             }
             let n = starts as f64;
             rows.push(ActionProbeRow {
                 actions: *choice,
                 step: k,
-                reward_pred: sum_pred / n,
-                reward_data: sum_data / n,
-                reward_rmse: (sq / n).sqrt(),
+                reward_pred: reward.mean_x(),
+                reward_data: reward.mean_y(),
+                reward_rmse: reward.rmse(),
                 dist_posterior: dist / n,
                 dist_posterior_deter: dist_deter / n,
                 dist_recorded: dist_rec / n,

@@ -49,6 +49,18 @@ impl Dataset {
         Ok(dataset)
     }
 
+    /// The episode files [`Dataset::load`] would read from `dir` (its `*.npz` files sorted by name),
+    /// without reading them: for addressing a dataset by its bytes without holding it in memory.
+    pub fn episode_files(dir: impl AsRef<Path>) -> Result<Vec<PathBuf>, DataError> {
+        let dir = dir.as_ref();
+        if is_partial(dir) {
+            return Err(DataError::Incomplete {
+                dir: dir.to_path_buf(),
+            });
+        }
+        Ok(list_episode_files(dir)?.0)
+    }
+
     /// A dataset of in-memory episodes (e.g. freshly generated), checked like loaded ones. Errors name
     /// the episode as `<episode i>`.
     pub fn from_episodes(episodes: Vec<Episode>) -> Result<Self, DataError> {

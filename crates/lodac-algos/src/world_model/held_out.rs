@@ -36,8 +36,10 @@ pub struct HeldOutErrors {
     pub open_loop_mean_image_mse: Vec<f64>,
 }
 
-#[derive(Default)]
-struct Moments {
+/// Running sums of paired values `(x, y)` (prediction, truth): their means, RMSE and Pearson
+/// correlation.
+#[derive(Clone, Debug, Default)]
+pub struct PairMoments {
     n: f64,
     sum_x: f64,
     sum_y: f64,
@@ -46,8 +48,9 @@ struct Moments {
     sum_xy: f64,
 }
 
-impl Moments {
-    fn add(&mut self, x: f64, y: f64) {
+impl PairMoments {
+    /// Add one pair.
+    pub fn add(&mut self, x: f64, y: f64) {
         self.n += 1.0;
         self.sum_x += x;
         self.sum_y += y;
@@ -55,10 +58,24 @@ impl Moments {
         self.sum_yy += y * y;
         self.sum_xy += x * y;
     }
-    fn rmse(&self) -> f64 {
+    /// Pairs added.
+    pub fn count(&self) -> usize {
+        self.n as usize
+    }
+    /// Mean of the `x` (`NaN` with no pair).
+    pub fn mean_x(&self) -> f64 {
+        self.sum_x / self.n
+    }
+    /// Mean of the `y` (`NaN` with no pair).
+    pub fn mean_y(&self) -> f64 {
+        self.sum_y / self.n
+    }
+    /// Root mean squared difference `x - y`.
+    pub fn rmse(&self) -> f64 {
         ((self.sum_xx - 2.0 * self.sum_xy + self.sum_yy) / self.n.max(1.0)).sqrt()
     }
-    fn corr(&self) -> f64 {
+    /// Pearson correlation (`NaN` if either side is constant).
+    pub fn corr(&self) -> f64 {
         let n = self.n;
         let cov = self.sum_xy / n - self.sum_x / n * self.sum_y / n;
         let vx = self.sum_xx / n - (self.sum_x / n).powi(2);
@@ -93,10 +110,10 @@ pub fn held_out_errors<R: Rng + ?Sized>(
     device: &Device,
 ) -> HeldOutErrors {
     let mut recon_image = (0.0, 0usize);
-    let mut recon_reward = Moments::default();
+    let mut recon_reward = PairMoments::default();
     let horizon = batches.first().map_or(0, |b| b.seq_len - context);
     let mut ol_image = vec![(0.0, 0usize); horizon];
-    let mut ol_reward: Vec<Moments> = (0..horizon).map(|_| Moments::default()).collect();
+    let mut ol_reward: Vec<PairMoments> = (0..horizon).map(|_| PairMoments::default()).collect();
     let mut sequences = 0;
     // The mean image of every evaluated frame, for the baseline.
     let frame_len = batches.first().map_or(0, |b| b.height * b.width * 3);
@@ -157,7 +174,7 @@ pub fn held_out_errors<R: Rng + ?Sized>(
         recon_reward_rmse: recon_reward.rmse(),
         recon_reward_corr: recon_reward.corr(),
         open_loop_image_mse: ol_image.into_iter().map(mean).collect(),
-        open_loop_reward_rmse: ol_reward.iter().map(Moments::rmse).collect(),
+        open_loop_reward_rmse: ol_reward.iter().map(PairMoments::rmse).collect(),
         open_loop_last_frame_mse: last_frame.into_iter().map(mean).collect(),
         open_loop_mean_image_mse: mean_frame.into_iter().map(mean).collect(),
     }
@@ -169,7 +186,7 @@ mod tests {
 
     #[test]
     fn rmse_and_correlation_match_hand_values() {
-        let mut m = Moments::default();
+        let mut m = PairMoments::default();
         // x = prediction, y = truth: errors 1, -1, 2 -> RMSE sqrt(6 / 3).
         for (x, y) in [(1.0, 0.0), (1.0, 2.0), (5.0, 3.0)] {
             m.add(x, y);
@@ -178,7 +195,7 @@ mod tests {
         // corr of (1, 1, 5) and (0, 2, 3): cov = 16/9, var_x = 32/9, var_y = 14/9.
         let want = (16.0 / 9.0) / ((32.0f64 / 9.0) * (14.0 / 9.0)).sqrt();
         assert!((m.corr() - want).abs() < 1e-12);
-        let mut flat = Moments::default();
+        let mut flat = PairMoments::default();
         flat.add(1.0, 2.0);
         flat.add(1.0, 3.0);
         assert!(flat.corr().is_nan());

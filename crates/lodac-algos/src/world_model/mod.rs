@@ -23,7 +23,7 @@ mod loss;
 
 pub use config::{RewardStd, WorldModelConfig};
 pub use data::env_batch;
-pub use held_out::{HeldOutErrors, held_out_errors};
+pub use held_out::{HeldOutErrors, PairMoments, held_out_errors};
 pub use latent::{
     LatentSequences, Rollout, encode_sequences, encode_with_noise, imagine, start_states,
 };
