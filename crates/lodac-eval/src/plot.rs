@@ -218,6 +218,213 @@ pub fn paths_png(
     })
 }
 
+/// One panel of a grid chart: a title and one row per series (e.g. per algorithm).
+#[derive(Clone, Debug)]
+pub struct Panel<T> {
+    /// Panel title, e.g. `stochastic / medium`.
+    pub title: String,
+    /// `(label, value)` rows.
+    pub rows: Vec<(String, T)>,
+}
+
+/// Colours of the series of a grid chart, by row index.
+const SERIES: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+];
+
+/// Panels side by side, `columns` per row of panels, each `panel` pixels.
+fn panel_areas<'a, 'b>(
+    root: &'a DrawingArea<BitMapBackend<'b>, Shift>,
+    count: usize,
+    columns: usize,
+) -> Vec<DrawingArea<BitMapBackend<'b>, Shift>> {
+    let rows = count.div_ceil(columns);
+    root.split_evenly((rows, columns))
+}
+
+fn grid_size(count: usize, columns: usize, panel: (u32, u32)) -> (u32, u32) {
+    let columns = columns.min(count).max(1);
+    (
+        panel.0 * columns as u32,
+        panel.1 * count.div_ceil(columns) as u32,
+    )
+}
+
+/// Draw point estimates with intervals, `(estimate, lower, upper)` per row, one panel per group (e.g.
+/// the IQM over seeds with its 95% interval per algorithm, one panel per reward and dataset), and
+/// write a PNG at `path`.
+pub fn intervals_png(
+    path: &Path,
+    x_label: &str,
+    panels: &[Panel<(f64, f64, f64)>],
+) -> Result<(), PlotError> {
+    if panels.is_empty() || panels.iter().all(|p| p.rows.is_empty()) {
+        return Err(PlotError::Empty {
+            path: path.to_path_buf(),
+            what: "no intervals to draw".into(),
+        });
+    }
+    let columns = 3;
+    let size = grid_size(panels.len(), columns, (420, 300));
+    render_png(path, size, |root| {
+        for (area, panel) in panel_areas(root, panels.len(), columns).iter().zip(panels) {
+            let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+            for (_, (e, l, u)) in &panel.rows {
+                lo = lo.min(*l).min(*e);
+                hi = hi.max(*u).max(*e);
+            }
+            if !lo.is_finite() {
+                (lo, hi) = (0.0, 1.0);
+            }
+            if hi <= lo {
+                hi = lo + 1.0;
+            }
+            let pad = 0.08 * (hi - lo);
+            let n = panel.rows.len().max(1);
+            let mut chart = ChartBuilder::on(area)
+                .caption(&panel.title, ("sans-serif", 18))
+                .margin(10)
+                .x_label_area_size(34)
+                .y_label_area_size(90)
+                .build_cartesian_2d((lo - pad)..(hi + pad), -0.5..(n as f64 - 0.5))
+                .map_err(|e| e.to_string())?;
+            let labels: Vec<String> = panel.rows.iter().map(|(l, _)| l.clone()).collect();
+            chart
+                .configure_mesh()
+                .x_desc(x_label)
+                .disable_y_mesh()
+                .y_labels(n)
+                .y_label_formatter(&|y| {
+                    let i = y.round();
+                    if (y - i).abs() < 1e-6 && i >= 0.0 {
+                        labels.get(i as usize).cloned().unwrap_or_default()
+                    } else {
+                        String::new()
+                    }
+                })
+                .draw()
+                .map_err(|e| e.to_string())?;
+            for (i, (_, (e, l, u))) in panel.rows.iter().enumerate() {
+                let color = SERIES[i % SERIES.len()];
+                let y = i as f64;
+                chart
+                    .draw_series(std::iter::once(PathElement::new(
+                        [(*l, y), (*u, y)],
+                        color.stroke_width(3),
+                    )))
+                    .map_err(|e| e.to_string())?;
+                chart
+                    .draw_series(std::iter::once(Circle::new((*e, y), 5, color.filled())))
+                    .map_err(|e| e.to_string())?;
+            }
+        }
+        Ok(())
+    })
+}
+
+/// Draw each row's values as a step histogram on shared bins (e.g. every algorithm's evaluation
+/// returns, pooled over seeds), one panel per group, and write a PNG at `path`.
+pub fn histograms_png(
+    path: &Path,
+    x_label: &str,
+    panels: &[Panel<Vec<f64>>],
+    bins: usize,
+) -> Result<(), PlotError> {
+    if panels.is_empty()
+        || panels
+            .iter()
+            .all(|p| p.rows.iter().all(|(_, v)| v.is_empty()))
+    {
+        return Err(PlotError::Empty {
+            path: path.to_path_buf(),
+            what: "no values to draw".into(),
+        });
+    }
+    let columns = 3;
+    let size = grid_size(panels.len(), columns, (420, 300));
+    let bins = bins.max(1);
+    render_png(path, size, |root| {
+        for (area, panel) in panel_areas(root, panels.len(), columns).iter().zip(panels) {
+            let values = panel.rows.iter().flat_map(|(_, v)| v.iter().copied());
+            let (mut lo, mut hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+                (a.min(x), b.max(x))
+            });
+            if !lo.is_finite() {
+                (lo, hi) = (0.0, 1.0);
+            }
+            if hi <= lo {
+                hi = lo + 1.0;
+            }
+            let width = (hi - lo) / bins as f64;
+            // Fractions of each row's values per bin, so rows with different counts compare.
+            let fractions: Vec<Vec<f64>> = panel
+                .rows
+                .iter()
+                .map(|(_, v)| {
+                    let mut counts = vec![0.0; bins];
+                    for &x in v {
+                        let b = (((x - lo) / width) as usize).min(bins - 1);
+                        counts[b] += 1.0;
+                    }
+                    let total = v.len().max(1) as f64;
+                    counts.iter().map(|c| c / total).collect()
+                })
+                .collect();
+            let top = fractions
+                .iter()
+                .flatten()
+                .copied()
+                .fold(0.0f64, f64::max)
+                .max(1e-9)
+                * 1.15;
+            let mut chart = ChartBuilder::on(area)
+                .caption(&panel.title, ("sans-serif", 18))
+                .margin(10)
+                .x_label_area_size(34)
+                .y_label_area_size(48)
+                .build_cartesian_2d(lo..hi, 0.0..top)
+                .map_err(|e| e.to_string())?;
+            chart
+                .configure_mesh()
+                .x_desc(x_label)
+                .y_desc("fraction")
+                .disable_x_mesh()
+                .draw()
+                .map_err(|e| e.to_string())?;
+            for (i, ((label, _), f)) in panel.rows.iter().zip(&fractions).enumerate() {
+                let color = SERIES[i % SERIES.len()];
+                let mut steps = vec![(lo, 0.0)];
+                for (b, &y) in f.iter().enumerate() {
+                    let x0 = lo + b as f64 * width;
+                    steps.push((x0, y));
+                    steps.push((x0 + width, y));
+                }
+                steps.push((hi, 0.0));
+                chart
+                    .draw_series(LineSeries::new(steps, color.stroke_width(2)))
+                    .map_err(|e| e.to_string())?
+                    .label(label.clone())
+                    .legend(move |(x, y)| {
+                        PathElement::new([(x, y), (x + 18, y)], color.stroke_width(2))
+                    });
+            }
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .label_font(("sans-serif", 12))
+                .draw()
+                .map_err(|e| e.to_string())?;
+        }
+        Ok(())
+    })
+}
+
 /// Draw with `paint` into an in-memory white bitmap of `size`, then write it as a PNG at `path`, so a
 /// failed drawing never leaves a partial file. `paint` reports plotters' errors as strings.
 fn render_png(
@@ -282,6 +489,39 @@ mod tests {
             img.pixels().any(|p| p.0[2] > 200 && p.0[0] < 180),
             "no bars drawn"
         );
+    }
+
+    #[test]
+    fn draws_interval_and_histogram_grids() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let panel = |title: &str| Panel {
+            title: title.into(),
+            rows: vec![
+                ("lodac".to_string(), (27.0, 20.0, 30.0)),
+                ("lompo".to_string(), (19.0, 15.0, 22.0)),
+            ],
+        };
+        let path = dir.path().join("iqm.png");
+        intervals_png(&path, "normalized mean", &[panel("a"), panel("b")]).expect("draw");
+        let img = image::open(&path).expect("a PNG").to_rgb8();
+        assert_eq!(img.dimensions(), (840, 300), "two panels side by side");
+        // The first series' colour is drawn.
+        assert!(
+            img.pixels().any(|p| p.0 == [31, 119, 180]),
+            "no interval drawn"
+        );
+        let path = dir.path().join("hist.png");
+        let hist = Panel {
+            title: "medium".into(),
+            rows: vec![("lodac".to_string(), vec![1.0, 2.0, 2.5, 9.0])],
+        };
+        histograms_png(&path, "return", &[hist], 10).expect("draw");
+        let img = image::open(&path).expect("a PNG").to_rgb8();
+        assert!(
+            img.pixels().any(|p| p.0 == [31, 119, 180]),
+            "no histogram drawn"
+        );
+        assert!(intervals_png(&path, "x", &[]).is_err());
     }
 
     #[test]
