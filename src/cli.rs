@@ -51,6 +51,10 @@ pub enum Command {
     /// Run every stage for a task: behaviour policy, dataset, world model, agents, evaluation; finished
     /// stages are reused (content-addressed by their configuration), interrupted ones resumed.
     Pipeline(crate::cmd::pipeline::PipelineArgs),
+    /// A grid of pipelines declared in a TOML file (`experiments/*.toml`): run it here or on Slurm,
+    /// follow it, and report it as the paper's Tables 1-4.
+    #[command(subcommand)]
+    Experiment(crate::cmd::experiment::ExperimentCommand),
     /// The 15-minute demo: the pipeline on point_mass_risky (quick preset, a dataset of its risky and
     /// safe paths, its stochastic reward), LODAC (CVaR_0.7) against the same agent with the
     /// risk-neutral measure and the baselines LOMPO, COMBO and LODAC-O, with a results table.

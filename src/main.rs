@@ -21,6 +21,7 @@ fn main() -> std::process::ExitCode {
         Command::Config(command) => cmd::config::run(command),
         Command::Env(command) => cmd::env::run(command),
         Command::Eval(args) => cmd::eval::run(args),
+        Command::Experiment(command) => cmd::experiment::run(command),
         Command::Pipeline(args) => cmd::pipeline::run(args),
         Command::Probe(command) => cmd::probe::run(command),
         Command::Quickstart(args) => cmd::pipeline::quickstart(args),

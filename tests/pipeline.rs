@@ -1,7 +1,8 @@
 //! `lodac pipeline --preset debug` end to end with LODAC, LOMPO, COMBO and LODAC-O: every stage runs, the
 //! results table is printed, and a second invocation reuses every finished stage while a changed LODAC
 //! setting retrains only LODAC; two agents at a time give the same numbers; `--behaviour-run` takes an
-//! existing SAC run instead of training one; `--dataset-dir` takes an existing dataset folder.
+//! existing SAC run instead of training one; `--dataset-dir` takes an existing dataset folder; `--plan`
+//! names the same folders without running anything.
 
 mod common;
 
@@ -45,6 +46,38 @@ fn debug_pipeline_runs_every_stage_and_reuses_finished_ones() {
 
     let second = stdout(&ok(lodac(&args)));
     assert_eq!(second.matches("(reused)").count(), 11, "{second}");
+    // `--plan` addresses the same folders without running anything: every stage done, each folder
+    // one the run printed.
+    let plan = stdout(&ok(lodac(&[&args[..], &["--plan"]].concat())));
+    assert_eq!(plan.lines().count(), 11, "{plan}");
+    for line in plan.lines() {
+        let words: Vec<&str> = line.split_whitespace().collect();
+        assert_eq!(words[1], "done", "{line}");
+        assert!(
+            first.contains(words[2]),
+            "{} not in the run:\n{first}",
+            words[2]
+        );
+    }
+    // An unknown task is an error before any folder is made.
+    let empty = tempfile::tempdir().expect("tempdir");
+    let runs_empty = format!("run.runs_dir={}", empty.path().join("runs").display());
+    let out = lodac(&[
+        "pipeline",
+        "--task",
+        "nosuch",
+        "--preset",
+        "debug",
+        "--set",
+        &runs_empty,
+    ]);
+    assert!(!out.status.success());
+    assert!(
+        common::stderr(&out).contains("nosuch"),
+        "{}",
+        common::stderr(&out)
+    );
+    assert!(!empty.path().join("runs").exists(), "a folder was made");
     // The same results table.
     let table = |s: &str| s[s.find("results").expect("table")..].to_string();
     assert_eq!(table(&first), table(&second));

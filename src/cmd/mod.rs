@@ -6,6 +6,7 @@ pub mod config;
 pub mod dataset;
 pub mod env;
 pub mod eval;
+pub mod experiment;
 pub mod pipeline;
 pub mod probe;
 pub mod world_model;

@@ -97,6 +97,10 @@ pub struct PipelineArgs {
     /// folder each stage is in).
     #[arg(long, value_name = "FILE")]
     pub record: Option<PathBuf>,
+    /// Print every stage's folder and whether it is finished, then stop: nothing runs and no folder
+    /// is made.
+    #[arg(long)]
+    pub plan: bool,
     /// Configuration layers (every section; `[pipeline]` sets the stage sizes).
     #[command(flatten)]
     pub config: ConfigArgs,
@@ -165,115 +169,449 @@ fn run_args(dir: &Path) -> RunArgs {
     }
 }
 
-/// Run the pipeline; prints progress per stage and returns the stages and reports.
-pub fn run_pipeline(args: &PipelineArgs) -> anyhow::Result<PipelineResult> {
+/// One stage of a plan: the content key it is addressed by (what it reads) and its folder.
+#[derive(Clone, Debug)]
+pub struct PlannedStage {
+    /// The JSON whose SHA-256 names the folder.
+    pub key: serde_json::Value,
+    /// Its folder.
+    pub dir: PathBuf,
+}
+
+/// Where a plan's behaviour policy comes from.
+#[derive(Clone, Debug)]
+pub enum BehaviourSource {
+    /// The dataset needs no behaviour policy (random, scripted, mixed), or is given (`--dataset-dir`).
+    None,
+    /// Given by `--behaviour-run`.
+    Given(PlannedStage),
+    /// Trained by this pipeline.
+    Trained(PlannedStage),
+}
+
+/// Every stage of a pipeline, addressed before anything runs or any folder is made: a bad input
+/// (an unknown task, a missing `--behaviour-run`, a bad configuration key) fails here. `lodac
+/// experiment` plans every cell this way, so that it can run, share and report stages without
+/// running the pipeline itself.
+#[derive(Clone, Debug)]
+pub struct Plan {
+    /// The task.
+    pub task: String,
+    /// The configuration layers as given.
+    pub user_layers: ConfigArgs,
+    /// The same with `env.task` set.
+    pub layers: ConfigArgs,
+    /// The resolved configuration.
+    pub config: LodacConfig,
+    /// The behaviour policy.
+    pub behaviour: BehaviourSource,
+    /// The dataset, and whether it is given (`--dataset-dir`) rather than made.
+    pub dataset: PlannedStage,
+    /// The dataset is given (`--dataset-dir`): not made here.
+    pub dataset_given: bool,
+    /// The dataset kind made (ignored when given).
+    pub dataset_kind: PipelineDataset,
+    /// `--deterministic-actions`.
+    pub deterministic_actions: bool,
+    /// The stochastic reward of App. B in the dataset.
+    pub stochastic: bool,
+    /// The world model.
+    pub world_model: PlannedStage,
+    /// Each agent, in `--algo` order.
+    pub agents: Vec<(Algo, PlannedStage)>,
+}
+
+/// Address every stage of `args` (see [`Plan`]).
+pub fn plan(args: &PipelineArgs) -> anyhow::Result<Plan> {
     let mut layers = args.config.clone();
     layers.set.push(format!("env.task={}", args.task));
     let config: LodacConfig = resolve_args(&layers)?.value;
-    let p = &config.pipeline;
+    // An unknown task is named before anything else happens.
+    lodac_envs::task_info(&args.task)?;
     let root = PathBuf::from(&config.run.runs_dir).join("pipeline");
-    std::fs::create_dir_all(&root).with_context(|| format!("creating {}", root.display()))?;
-    let mut stages = Vec::new();
+    let p = &config.pipeline;
     let seed = config.run.seed;
+    let stochastic = !args.deterministic;
 
-    // 1-2. The behaviour policy and the dataset, or a given dataset folder; `None` when `--until`
-    // stops before the world model.
-    let found = match &args.dataset_dir {
-        Some(dir) => {
-            let key = given_dataset_key(dir, &args.task)?;
-            println!("[pipeline] dataset: {} (given)", dir.display());
-            stages.push(StageRecord {
-                stage: "dataset".into(),
+    let (behaviour, dataset, dataset_given) = match &args.dataset_dir {
+        Some(dir) => (
+            BehaviourSource::None,
+            PlannedStage {
+                key: given_dataset_key(dir, &args.task)?,
                 dir: dir.clone(),
-                reused: true,
-                secs: 0.0,
+            },
+            true,
+        ),
+        None => {
+            // 1. Behaviour policy (SAC on states), trained here or given by --behaviour-run.
+            let behaviour = match &args.behaviour_run {
+                Some(dir) => {
+                    anyhow::ensure!(
+                        args.dataset.needs_behaviour(),
+                        "--behaviour-run is only for the SAC datasets (expert, medium, expert_replay), not {}",
+                        args.dataset.name()
+                    );
+                    let index = dir.join("checkpoints/policies.json");
+                    let hash = lodac_core::fs::sha256_file(&index).with_context(|| {
+                        format!(
+                            "--behaviour-run {}: no {} (is it a finished `lodac behaviour train` run?)",
+                            dir.display(),
+                            index.display()
+                        )
+                    })?;
+                    let key = serde_json::json!({
+                        "stage": "behaviour", "task": args.task, "policies_json_sha256": hash,
+                    });
+                    BehaviourSource::Given(PlannedStage {
+                        key,
+                        dir: dir.clone(),
+                    })
+                }
+                None => {
+                    let key = serde_json::json!({
+                        "stage": "behaviour", "task": args.task, "env": config.env, "sac": config.sac,
+                        "steps": p.behaviour_steps, "seed": seed,
+                    });
+                    let dir = root.join(format!("behaviour-{}-{}", args.task, address(&key)));
+                    let stage = PlannedStage { key, dir };
+                    if args.dataset.needs_behaviour() {
+                        BehaviourSource::Trained(stage)
+                    } else {
+                        // Not run, but its key still names the dataset's (as `null`).
+                        BehaviourSource::None
+                    }
+                }
+            };
+            // 2. Dataset.
+            let behaviour_address = match &behaviour {
+                BehaviourSource::Given(s) | BehaviourSource::Trained(s) => Some(address(&s.key)),
+                BehaviourSource::None => None,
+            };
+            let mut dataset_key = serde_json::json!({
+                "stage": "dataset", "behaviour": behaviour_address,
+                "kind": args.dataset.name(), "transitions": p.dataset_transitions, "stochastic": stochastic,
+                "reference_episodes": p.reference_episodes, "env": config.env, "seed": seed,
             });
-            let stop = matches!(
-                args.until,
-                Some(UntilStage::Behaviour | UntilStage::Dataset)
-            );
-            (!stop).then(|| (key, dir.clone()))
+            add_task_revision(&mut dataset_key, &args.task)?;
+            // Sampled behaviour actions became the default after the first walker datasets, which
+            // acted with tanh(mean): those keep their address (no key), sampled ones get a new one.
+            let sampled_actions = matches!(
+                args.dataset,
+                PipelineDataset::Expert | PipelineDataset::Medium
+            ) && !args.deterministic_actions;
+            if sampled_actions {
+                dataset_key["actions"] = "sampled".into();
+            }
+            let dir = root.join(format!(
+                "dataset-{}-{}{}-{}",
+                args.task,
+                args.dataset.name(),
+                if stochastic { "-stochastic" } else { "" },
+                address(&dataset_key)
+            ));
+            (
+                behaviour,
+                PlannedStage {
+                    key: dataset_key,
+                    dir,
+                },
+                false,
+            )
         }
-        None => behaviour_and_dataset(args, &config, &root, &mut stages)?,
-    };
-    let Some((dataset_key, dataset_dir)) = found else {
-        return Ok(PipelineResult {
-            stages,
-            reports: Vec::new(),
-        });
     };
 
     // 3. World model.
     let wm_key = serde_json::json!({
-        "stage": "world_model", "dataset": address(&dataset_key), "world_model": config.world_model,
+        "stage": "world_model", "dataset": address(&dataset.key), "world_model": config.world_model,
         "seed": seed,
     });
-    let wm_dir = root.join(format!("world-model-{}", address(&wm_key)));
-    {
-        let started = Instant::now();
-        let reused = wm_dir.join("done.json").is_file();
-        if !reused {
-            println!("[pipeline] world model: {}", wm_dir.display());
-            crate::cmd::world_model::train(crate::cmd::world_model::TrainArgs {
-                dataset: dataset_dir.clone(),
-                stop_after: None,
-                run: run_args(&wm_dir),
-                config: layers.clone(),
-            })?;
-            mark_done(&wm_dir, &wm_key)?;
-        }
-        stages.push(StageRecord {
-            stage: "world_model".into(),
-            dir: wm_dir.clone(),
-            reused,
-            secs: started.elapsed().as_secs_f64(),
+    let world_model = PlannedStage {
+        dir: root.join(format!("world-model-{}", address(&wm_key))),
+        key: wm_key,
+    };
+
+    // 4. Agents.
+    let mut agents = Vec::new();
+    for &algo in &args.algo {
+        let key = serde_json::json!({
+            "stage": "agent", "world_model": address(&world_model.key), "algo": algo.name(),
+            "agent": config.agent, "algorithm": crate::cmd::agent::algo_config_json(algo, &config)?,
+            "seed": seed,
         });
+        let dir = root.join(format!("agent-{}-{}", algo.name(), address(&key)));
+        agents.push((algo, PlannedStage { key, dir }));
+    }
+    Ok(Plan {
+        task: args.task.clone(),
+        user_layers: args.config.clone(),
+        layers,
+        config,
+        behaviour,
+        dataset,
+        dataset_given,
+        dataset_kind: args.dataset,
+        deterministic_actions: args.deterministic_actions,
+        stochastic,
+        world_model,
+        agents,
+    })
+}
+
+/// Run `stage` unless `done` says it is finished; its record either way.
+fn run_stage(
+    name: &str,
+    dir: &Path,
+    done: bool,
+    run: impl FnOnce() -> anyhow::Result<()>,
+) -> anyhow::Result<StageRecord> {
+    let started = Instant::now();
+    if !done {
+        run()?;
+    }
+    Ok(StageRecord {
+        stage: name.into(),
+        dir: dir.to_path_buf(),
+        reused: done,
+        secs: started.elapsed().as_secs_f64(),
+    })
+}
+
+impl Plan {
+    /// The behaviour stage is finished (or given, or not needed).
+    pub fn behaviour_done(&self) -> bool {
+        match &self.behaviour {
+            BehaviourSource::Trained(s) => s.dir.join("done.json").is_file(),
+            _ => true,
+        }
     }
 
+    /// The dataset exists (made, or given).
+    pub fn dataset_done(&self) -> bool {
+        self.dataset_given || self.dataset.dir.join("manifest.json").is_file()
+    }
+
+    /// The world model is finished.
+    pub fn world_model_done(&self) -> bool {
+        self.world_model.dir.join("done.json").is_file()
+    }
+
+    /// Agent `i` is trained.
+    pub fn agent_done(&self, i: usize) -> bool {
+        self.agents[i].1.dir.join("done.json").is_file()
+    }
+
+    /// The key that marks agent `i`'s evaluation finished (`eval/done.json`).
+    fn eval_key(&self) -> serde_json::Value {
+        serde_json::json!({"episodes": self.config.pipeline.eval_episodes, "seed": self.config.run.seed})
+    }
+
+    /// Agent `i` is evaluated with this plan's episodes and seed.
+    pub fn eval_done(&self, i: usize) -> bool {
+        let eval = self.agents[i].1.dir.join("eval");
+        eval.join("report.json").is_file()
+            && std::fs::read_to_string(eval.join("done.json")).is_ok_and(|t| {
+                serde_json::from_str::<serde_json::Value>(&t).is_ok_and(|v| v == self.eval_key())
+            })
+    }
+
+    /// Stage 1: train the behaviour policy (if this plan trains one); its record, if it has one.
+    pub fn run_behaviour(&self) -> anyhow::Result<Option<StageRecord>> {
+        let stage = match &self.behaviour {
+            BehaviourSource::None => return Ok(None),
+            BehaviourSource::Given(s) => {
+                println!("[pipeline] behaviour policy: {} (given)", s.dir.display());
+                return Ok(Some(StageRecord {
+                    stage: "behaviour".into(),
+                    dir: s.dir.clone(),
+                    reused: true,
+                    secs: 0.0,
+                }));
+            }
+            BehaviourSource::Trained(s) => s,
+        };
+        run_stage("behaviour", &stage.dir, self.behaviour_done(), || {
+            println!("[pipeline] behaviour policy: {}", stage.dir.display());
+            crate::cmd::behaviour::train_command(crate::cmd::behaviour::TrainArgs {
+                task: self.task.clone(),
+                steps: self.config.pipeline.behaviour_steps,
+                run: run_args(&stage.dir),
+                config: self.user_layers.clone(),
+            })?;
+            mark_done(&stage.dir, &stage.key)
+        })
+        .map(Some)
+    }
+
+    /// Stage 2: make the dataset (unless given or made).
+    pub fn run_dataset(&self) -> anyhow::Result<StageRecord> {
+        if self.dataset_given {
+            println!("[pipeline] dataset: {} (given)", self.dataset.dir.display());
+            return Ok(StageRecord {
+                stage: "dataset".into(),
+                dir: self.dataset.dir.clone(),
+                reused: true,
+                secs: 0.0,
+            });
+        }
+        let dir = &self.dataset.dir;
+        run_stage("dataset", dir, self.dataset_done(), || {
+            println!("[pipeline] dataset: {}", dir.display());
+            let behaviour = match (self.dataset_kind, &self.behaviour) {
+                (PipelineDataset::Random, _) => Behaviour::Policy(GeneratorPolicy::Random),
+                (PipelineDataset::Scripted, _) => Behaviour::Policy(GeneratorPolicy::Scripted),
+                (PipelineDataset::Mixed, _) => Behaviour::Policy(GeneratorPolicy::Mixed),
+                (kind, BehaviourSource::Given(s) | BehaviourSource::Trained(s)) => Behaviour::Sac {
+                    kind: match kind {
+                        PipelineDataset::Medium => SacKind::Medium,
+                        PipelineDataset::ExpertReplay => SacKind::ExpertReplay,
+                        _ => SacKind::Expert,
+                    },
+                    run_dir: s.dir.clone(),
+                },
+                (kind, BehaviourSource::None) => {
+                    anyhow::bail!("the {} dataset needs a behaviour policy", kind.name())
+                }
+            };
+            let p = &self.config.pipeline;
+            let summary = crate::datasets::make_dataset(&MakeDatasetOptions {
+                config: self.config.clone(),
+                task: Some(self.task.clone()),
+                behaviour,
+                transitions: p.dataset_transitions,
+                stochastic: self.stochastic,
+                deterministic_actions: self.deterministic_actions,
+                replay_part: ReplayPart::default(),
+                reference_episodes: p.reference_episodes,
+                out: dir.clone(),
+            })?;
+            println!(
+                "[pipeline]   {} episodes, {} transitions in {:.0} s",
+                summary.manifest.episodes, summary.manifest.transitions, summary.total_secs
+            );
+            Ok(())
+        })
+    }
+
+    /// Stage 3: train the world model.
+    pub fn run_world_model(&self) -> anyhow::Result<StageRecord> {
+        let wm = &self.world_model;
+        run_stage("world_model", &wm.dir, self.world_model_done(), || {
+            println!("[pipeline] world model: {}", wm.dir.display());
+            crate::cmd::world_model::train(crate::cmd::world_model::TrainArgs {
+                dataset: self.dataset.dir.clone(),
+                stop_after: None,
+                run: run_args(&wm.dir),
+                config: self.layers.clone(),
+            })?;
+            mark_done(&wm.dir, &wm.key)
+        })
+    }
+
+    /// Stage 4: train agent `i`.
+    pub fn run_agent(&self, i: usize) -> anyhow::Result<StageRecord> {
+        let (algo, agent) = &self.agents[i];
+        run_stage(
+            &format!("agent:{}", algo.name()),
+            &agent.dir,
+            self.agent_done(i),
+            || {
+                println!("[pipeline] agent {}: {}", algo.name(), agent.dir.display());
+                crate::cmd::agent::train(&crate::cmd::agent::TrainArgs {
+                    algo: *algo,
+                    world_model: self.world_model.dir.clone(),
+                    dataset: Some(self.dataset.dir.clone()),
+                    run: run_args(&agent.dir),
+                    config: self.layers.clone(),
+                })?;
+                mark_done(&agent.dir, &agent.key)
+            },
+        )
+    }
+
+    /// Stage 5: evaluate agent `i` (`pipeline.eval_episodes` episodes per reward); its record and report.
+    pub fn run_eval(&self, i: usize) -> anyhow::Result<(StageRecord, EvalReport)> {
+        let (algo, agent) = &self.agents[i];
+        let eval_dir = agent.dir.join("eval");
+        let episodes = self.config.pipeline.eval_episodes;
+        let record = run_stage(
+            &format!("eval:{}", algo.name()),
+            &eval_dir,
+            self.eval_done(i),
+            || {
+                println!("[pipeline] evaluation {}: {episodes} episodes", algo.name());
+                crate::cmd::eval::evaluate(&EvalArgs {
+                    run: agent.dir.clone(),
+                    episodes,
+                    seed: self.config.run.seed,
+                    no_gif: false,
+                })?;
+                lodac_core::fs::atomic_write(
+                    eval_dir.join("done.json"),
+                    self.eval_key().to_string(),
+                )
+                .map_err(Into::into)
+            },
+        )?;
+        Ok((record, self.eval_report(i)?))
+    }
+
+    /// Agent `i`'s evaluation report (`eval/report.json`).
+    pub fn eval_report(&self, i: usize) -> anyhow::Result<EvalReport> {
+        let file = self.agents[i].1.dir.join("eval/report.json");
+        let text = std::fs::read_to_string(&file)
+            .with_context(|| format!("reading {}", file.display()))?;
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", file.display()))
+    }
+
+    /// Stages 4 and 5 for agent `i`.
+    fn run_agent_and_eval(&self, i: usize) -> AgentOutcome {
+        let train = self.run_agent(i)?;
+        let (eval, report) = self.run_eval(i)?;
+        Ok((vec![train, eval], report))
+    }
+}
+
+/// Run the pipeline; prints progress per stage and returns the stages and reports.
+pub fn run_pipeline(args: &PipelineArgs) -> anyhow::Result<PipelineResult> {
+    let plan = plan(args)?;
+    let root = PathBuf::from(&plan.config.run.runs_dir).join("pipeline");
+    std::fs::create_dir_all(&root).with_context(|| format!("creating {}", root.display()))?;
+    let mut stages = Vec::new();
+    let result = |stages| PipelineResult {
+        stages,
+        reports: Vec::new(),
+    };
+
+    // 1-2. The behaviour policy and the dataset (made, or given).
+    if !plan.dataset_given {
+        stages.extend(plan.run_behaviour()?);
+        if args.until == Some(UntilStage::Behaviour) {
+            return Ok(result(stages));
+        }
+    }
+    stages.push(plan.run_dataset()?);
+    if matches!(
+        args.until,
+        Some(UntilStage::Behaviour | UntilStage::Dataset)
+    ) {
+        return Ok(result(stages));
+    }
+
+    // 3. World model.
+    stages.push(plan.run_world_model()?);
     if args.until == Some(UntilStage::WorldModel) {
-        return Ok(PipelineResult {
-            stages,
-            reports: Vec::new(),
-        });
+        return Ok(result(stages));
     }
 
     // 4. Agents and 5. their evaluations, `parallel_agents` at a time; results in `--algo` order.
-    let agent_stage = |algo: Algo| -> AgentOutcome {
-        run_agent_stage(
-            algo,
-            &config,
-            &layers,
-            &root,
-            &wm_key,
-            &wm_dir,
-            &dataset_dir,
-        )
-    };
-    let workers = p.parallel_agents.clamp(1, args.algo.len().max(1));
-    let mut outcomes: Vec<Option<AgentOutcome>> = (0..args.algo.len()).map(|_| None).collect();
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let done = std::sync::Mutex::new(&mut outcomes);
-    std::thread::scope(|scope| {
-        for _ in 0..workers {
-            scope.spawn(|| {
-                loop {
-                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                    let Some(&algo) = args.algo.get(i) else { break };
-                    let outcome = agent_stage(algo);
-                    let failed = outcome.is_err();
-                    if let Ok(mut slots) = done.lock() {
-                        slots[i] = Some(outcome);
-                    }
-                    if failed {
-                        // Stop handing out work; a running agent still finishes.
-                        next.store(args.algo.len(), std::sync::atomic::Ordering::Relaxed);
-                    }
-                }
-            });
-        }
-    });
+    let outcomes = in_parallel(
+        plan.agents.len(),
+        plan.config.pipeline.parallel_agents,
+        true,
+        |i| plan.run_agent_and_eval(i),
+    );
     let mut reports = Vec::new();
-    for (outcome, algo) in outcomes.into_iter().zip(&args.algo) {
+    for (outcome, (algo, _)) in outcomes.into_iter().zip(&plan.agents) {
         match outcome {
             Some(Ok((records, report))) => {
                 stages.extend(records);
@@ -286,154 +624,42 @@ pub fn run_pipeline(args: &PipelineArgs) -> anyhow::Result<PipelineResult> {
             ),
         }
     }
-    let result = PipelineResult { stages, reports };
-    Ok(result)
+    Ok(PipelineResult { stages, reports })
 }
 
-/// Stages 1 and 2: the behaviour policy (trained, or given by `--behaviour-run`) and the dataset made
-/// from it. Returns the dataset's key and folder, or `None` when `--until` stops before the world model.
-fn behaviour_and_dataset(
-    args: &PipelineArgs,
-    config: &LodacConfig,
-    root: &Path,
-    stages: &mut Vec<StageRecord>,
-) -> anyhow::Result<Option<(serde_json::Value, PathBuf)>> {
-    let p = &config.pipeline;
-    let seed = config.run.seed;
-    // 1. Behaviour policy (SAC on states), trained here or given by --behaviour-run.
-    let (behaviour_key, behaviour_dir) = match &args.behaviour_run {
-        Some(dir) => {
-            anyhow::ensure!(
-                args.dataset.needs_behaviour(),
-                "--behaviour-run is only for the SAC datasets (expert, medium, expert_replay), not {}",
-                args.dataset.name()
-            );
-            let index = dir.join("checkpoints/policies.json");
-            let hash = lodac_core::fs::sha256_file(&index).with_context(|| {
-                format!(
-                    "--behaviour-run {}: no {} (is it a finished `lodac behaviour train` run?)",
-                    dir.display(),
-                    index.display()
-                )
-            })?;
-            let key = serde_json::json!({
-                "stage": "behaviour", "task": args.task, "policies_json_sha256": hash,
+/// Run `job(0..n)` on `workers` threads, handing out indices in order; results by index. With
+/// `stop_on_error`, a failed job stops the handing out (running jobs still finish, the rest are `None`).
+pub fn in_parallel<T: Send>(
+    n: usize,
+    workers: usize,
+    stop_on_error: bool,
+    job: impl Fn(usize) -> anyhow::Result<T> + Sync,
+) -> Vec<Option<anyhow::Result<T>>> {
+    let workers = workers.clamp(1, n.max(1));
+    let mut outcomes: Vec<Option<anyhow::Result<T>>> = (0..n).map(|_| None).collect();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let slots = std::sync::Mutex::new(&mut outcomes);
+    std::thread::scope(|scope| {
+        for _ in 0..workers {
+            scope.spawn(|| {
+                loop {
+                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    if i >= n {
+                        break;
+                    }
+                    let outcome = job(i);
+                    let failed = outcome.is_err();
+                    if let Ok(mut slots) = slots.lock() {
+                        slots[i] = Some(outcome);
+                    }
+                    if failed && stop_on_error {
+                        next.store(n, std::sync::atomic::Ordering::Relaxed);
+                    }
+                }
             });
-            (key, dir.clone())
         }
-        None => {
-            let key = serde_json::json!({
-                "stage": "behaviour", "task": args.task, "env": config.env, "sac": config.sac,
-                "steps": p.behaviour_steps, "seed": seed,
-            });
-            let dir = root.join(format!("behaviour-{}-{}", args.task, address(&key)));
-            (key, dir)
-        }
-    };
-    if let Some(dir) = &args.behaviour_run {
-        println!("[pipeline] behaviour policy: {} (given)", dir.display());
-        stages.push(StageRecord {
-            stage: "behaviour".into(),
-            dir: dir.clone(),
-            reused: true,
-            secs: 0.0,
-        });
-    } else if args.dataset.needs_behaviour() {
-        let started = Instant::now();
-        let reused = behaviour_dir.join("done.json").is_file();
-        if !reused {
-            println!("[pipeline] behaviour policy: {}", behaviour_dir.display());
-            crate::cmd::behaviour::train_command(crate::cmd::behaviour::TrainArgs {
-                task: args.task.clone(),
-                steps: p.behaviour_steps,
-                run: run_args(&behaviour_dir),
-                config: args.config.clone(),
-            })?;
-            mark_done(&behaviour_dir, &behaviour_key)?;
-        }
-        stages.push(StageRecord {
-            stage: "behaviour".into(),
-            dir: behaviour_dir.clone(),
-            reused,
-            secs: started.elapsed().as_secs_f64(),
-        });
-    }
-
-    if args.until == Some(UntilStage::Behaviour) {
-        return Ok(None);
-    }
-
-    // 2. Dataset.
-    let stochastic = !args.deterministic;
-    let mut dataset_key = serde_json::json!({
-        "stage": "dataset", "behaviour": args.dataset.needs_behaviour().then(|| address(&behaviour_key)),
-        "kind": args.dataset.name(), "transitions": p.dataset_transitions, "stochastic": stochastic,
-        "reference_episodes": p.reference_episodes, "env": config.env, "seed": seed,
     });
-    add_task_revision(&mut dataset_key, &args.task)?;
-    // Sampled behaviour actions became the default after the first walker datasets, which acted with
-    // tanh(mean): those keep their address (no key), sampled ones get a new one.
-    let sampled_actions = matches!(
-        args.dataset,
-        PipelineDataset::Expert | PipelineDataset::Medium
-    ) && !args.deterministic_actions;
-    if sampled_actions {
-        dataset_key["actions"] = "sampled".into();
-    }
-    let dataset_dir = root.join(format!(
-        "dataset-{}-{}{}-{}",
-        args.task,
-        args.dataset.name(),
-        if stochastic { "-stochastic" } else { "" },
-        address(&dataset_key)
-    ));
-    {
-        let started = Instant::now();
-        let reused = dataset_dir.join("manifest.json").is_file();
-        if !reused {
-            println!("[pipeline] dataset: {}", dataset_dir.display());
-            let behaviour = match args.dataset {
-                PipelineDataset::Random => Behaviour::Policy(GeneratorPolicy::Random),
-                PipelineDataset::Scripted => Behaviour::Policy(GeneratorPolicy::Scripted),
-                PipelineDataset::Mixed => Behaviour::Policy(GeneratorPolicy::Mixed),
-                kind => Behaviour::Sac {
-                    kind: match kind {
-                        PipelineDataset::Medium => SacKind::Medium,
-                        PipelineDataset::ExpertReplay => SacKind::ExpertReplay,
-                        _ => SacKind::Expert,
-                    },
-                    run_dir: behaviour_dir.clone(),
-                },
-            };
-            let summary = crate::datasets::make_dataset(&MakeDatasetOptions {
-                config: config.clone(),
-                task: Some(args.task.clone()),
-                behaviour,
-                transitions: p.dataset_transitions,
-                stochastic,
-                deterministic_actions: args.deterministic_actions,
-                replay_part: ReplayPart::default(),
-                reference_episodes: p.reference_episodes,
-                out: dataset_dir.clone(),
-            })?;
-            println!(
-                "[pipeline]   {} episodes, {} transitions in {:.0} s",
-                summary.manifest.episodes, summary.manifest.transitions, summary.total_secs
-            );
-        }
-        stages.push(StageRecord {
-            stage: "dataset".into(),
-            dir: dataset_dir.clone(),
-            reused,
-            secs: started.elapsed().as_secs_f64(),
-        });
-    }
-
-    if args.until == Some(UntilStage::Dataset) {
-        return Ok(None);
-    }
-
-    Ok(Some((dataset_key, dataset_dir)))
+    outcomes
 }
 
 /// The stage key of a dataset folder given with `--dataset-dir`: the SHA-256 of its episode files (names
@@ -469,79 +695,6 @@ fn given_dataset_key(dir: &Path, task: &str) -> anyhow::Result<serde_json::Value
 
 /// An agent's stage records (training, evaluation) and its evaluation report.
 type AgentOutcome = anyhow::Result<(Vec<StageRecord>, EvalReport)>;
-
-/// One agent's training and evaluation stages (content-addressed under `root`).
-fn run_agent_stage(
-    algo: Algo,
-    config: &LodacConfig,
-    layers: &ConfigArgs,
-    root: &Path,
-    wm_key: &serde_json::Value,
-    wm_dir: &Path,
-    dataset_dir: &Path,
-) -> AgentOutcome {
-    let p = &config.pipeline;
-    let seed = config.run.seed;
-    let mut stages = Vec::new();
-    let agent_key = serde_json::json!({
-        "stage": "agent", "world_model": address(wm_key), "algo": algo.name(),
-        "agent": config.agent, "algorithm": crate::cmd::agent::algo_config_json(algo, config)?,
-        "seed": seed,
-    });
-    let agent_dir = root.join(format!("agent-{}-{}", algo.name(), address(&agent_key)));
-    let started = Instant::now();
-    let reused = agent_dir.join("done.json").is_file();
-    if !reused {
-        println!("[pipeline] agent {}: {}", algo.name(), agent_dir.display());
-        crate::cmd::agent::train(&crate::cmd::agent::TrainArgs {
-            algo,
-            world_model: wm_dir.to_path_buf(),
-            dataset: Some(dataset_dir.to_path_buf()),
-            run: run_args(&agent_dir),
-            config: layers.clone(),
-        })?;
-        mark_done(&agent_dir, &agent_key)?;
-    }
-    stages.push(StageRecord {
-        stage: format!("agent:{}", algo.name()),
-        dir: agent_dir.clone(),
-        reused,
-        secs: started.elapsed().as_secs_f64(),
-    });
-    let started = Instant::now();
-    let report_file = agent_dir.join("eval/report.json");
-    let eval_key = serde_json::json!({"episodes": p.eval_episodes, "seed": seed});
-    let eval_done = agent_dir.join("eval/done.json");
-    let reused = report_file.is_file()
-        && std::fs::read_to_string(&eval_done).is_ok_and(|t| {
-            serde_json::from_str::<serde_json::Value>(&t).is_ok_and(|v| v == eval_key)
-        });
-    let report = if reused {
-        serde_json::from_str(&std::fs::read_to_string(&report_file)?)
-            .with_context(|| format!("parsing {}", report_file.display()))?
-    } else {
-        println!(
-            "[pipeline] evaluation {}: {} episodes",
-            algo.name(),
-            p.eval_episodes
-        );
-        let report = crate::cmd::eval::evaluate(&EvalArgs {
-            run: agent_dir.clone(),
-            episodes: p.eval_episodes,
-            seed,
-            no_gif: false,
-        })?;
-        lodac_core::fs::atomic_write(&eval_done, eval_key.to_string())?;
-        report
-    };
-    stages.push(StageRecord {
-        stage: format!("eval:{}", algo.name()),
-        dir: agent_dir.join("eval"),
-        reused,
-        secs: started.elapsed().as_secs_f64(),
-    });
-    Ok((stages, report))
-}
 
 /// The git commit recorded in the `run.json` of the stage in `dir`, if it is not `ours` (the binary's):
 /// a stage's address covers its configuration and the task's revision, not the code, so a reused stage
@@ -609,8 +762,51 @@ pub fn print_result(result: &PipelineResult) {
     }
 }
 
+/// Print `plan`'s stages, each with `done` or `to run`.
+fn print_plan(plan: &Plan) {
+    let state = |done: bool| if done { "done" } else { "to run" };
+    let mut rows: Vec<(String, &Path, bool)> = Vec::new();
+    match &plan.behaviour {
+        BehaviourSource::Trained(s) => {
+            rows.push(("behaviour".into(), &s.dir, plan.behaviour_done()))
+        }
+        BehaviourSource::Given(s) => rows.push(("behaviour (given)".into(), &s.dir, true)),
+        BehaviourSource::None => {}
+    }
+    let dataset = if plan.dataset_given {
+        "dataset (given)"
+    } else {
+        "dataset"
+    };
+    rows.push((dataset.into(), &plan.dataset.dir, plan.dataset_done()));
+    rows.push((
+        "world_model".into(),
+        &plan.world_model.dir,
+        plan.world_model_done(),
+    ));
+    for (i, (algo, agent)) in plan.agents.iter().enumerate() {
+        rows.push((
+            format!("agent:{}", algo.name()),
+            &agent.dir,
+            plan.agent_done(i),
+        ));
+        rows.push((
+            format!("eval:{}", algo.name()),
+            &agent.dir,
+            plan.eval_done(i),
+        ));
+    }
+    for (stage, dir, done) in rows {
+        println!("  {stage:<22} {:<7} {}", state(done), dir.display());
+    }
+}
+
 /// Run `lodac pipeline`.
 pub fn run(args: PipelineArgs) -> anyhow::Result<()> {
+    if args.plan {
+        print_plan(&plan(&args)?);
+        return Ok(());
+    }
     let result = run_pipeline(&args)?;
     if let Some(path) = &args.record {
         lodac_core::fs::atomic_write(path, serde_json::to_string_pretty(&result)?)
@@ -656,6 +852,7 @@ pub fn quickstart(args: QuickstartArgs) -> anyhow::Result<()> {
         deterministic_actions: false,
         until: None,
         record: None,
+        plan: false,
         config: ConfigArgs {
             preset: Some("quick".into()),
             config: Vec::new(),

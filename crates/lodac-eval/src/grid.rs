@@ -67,7 +67,7 @@ pub struct Aggregate {
 fn iqm_ci<R: Rng + ?Sized>(scores: &[f64], rng: &mut R) -> Result<ConfidenceInterval, StatsError> {
     stats::stratified_bootstrap_ci(
         &[scores],
-        |groups| stats::pooled_iqm(groups),
+        stats::pooled_iqm,
         BOOTSTRAP_RESAMPLES,
         CONFIDENCE,
         rng,

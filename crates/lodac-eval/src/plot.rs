@@ -238,13 +238,22 @@ const SERIES: [RGBColor; 6] = [
 ];
 
 /// Panels side by side, `columns` per row of panels, each `panel` pixels.
-fn panel_areas<'a, 'b>(
-    root: &'a DrawingArea<BitMapBackend<'b>, Shift>,
+fn panel_areas<'b>(
+    root: &DrawingArea<BitMapBackend<'b>, Shift>,
     count: usize,
     columns: usize,
 ) -> Vec<DrawingArea<BitMapBackend<'b>, Shift>> {
-    let rows = count.div_ceil(columns);
-    root.split_evenly((rows, columns))
+    let columns = columns.min(count).max(1);
+    root.split_evenly((count.div_ceil(columns), columns))
+}
+
+/// Tick labels with as many decimals as a span of `span` needs.
+fn tick_label(x: f64, span: f64) -> String {
+    match span {
+        s if s >= 20.0 => format!("{x:.0}"),
+        s if s >= 2.0 => format!("{x:.1}"),
+        _ => format!("{x:.2}"),
+    }
 }
 
 fn grid_size(count: usize, columns: usize, panel: (u32, u32)) -> (u32, u32) {
@@ -294,10 +303,13 @@ pub fn intervals_png(
                 .build_cartesian_2d((lo - pad)..(hi + pad), -0.5..(n as f64 - 0.5))
                 .map_err(|e| e.to_string())?;
             let labels: Vec<String> = panel.rows.iter().map(|(l, _)| l.clone()).collect();
+            let span = hi - lo;
             chart
                 .configure_mesh()
                 .x_desc(x_label)
-                .disable_y_mesh()
+                .x_labels(5)
+                .x_label_formatter(&|x| tick_label(*x, span))
+                .disable_mesh()
                 .y_labels(n)
                 .y_label_formatter(&|y| {
                     let i = y.round();
@@ -389,11 +401,15 @@ pub fn histograms_png(
                 .y_label_area_size(48)
                 .build_cartesian_2d(lo..hi, 0.0..top)
                 .map_err(|e| e.to_string())?;
+            let span = hi - lo;
             chart
                 .configure_mesh()
                 .x_desc(x_label)
                 .y_desc("fraction")
-                .disable_x_mesh()
+                .x_labels(5)
+                .x_label_formatter(&|x| tick_label(*x, span))
+                .y_labels(5)
+                .disable_mesh()
                 .draw()
                 .map_err(|e| e.to_string())?;
             for (i, ((label, _), f)) in panel.rows.iter().zip(&fractions).enumerate() {

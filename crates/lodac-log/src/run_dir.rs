@@ -212,6 +212,22 @@ impl RunDir {
     }
 }
 
+/// The process id written in `root/.lock` while another process holds that lock; `None` when the run
+/// directory is free (or has no lock file). A status reader's probe: it takes and drops the lock.
+pub fn held_by(root: &Path) -> Option<u32> {
+    let path = root.join(".lock");
+    let file = OpenOptions::new().read(true).open(&path).ok()?;
+    match file.try_lock_shared() {
+        Ok(()) => None,
+        Err(_) => Some(
+            fs::read_to_string(&path)
+                .ok()
+                .and_then(|t| t.trim().parse().ok())
+                .unwrap_or(0),
+        ),
+    }
+}
+
 fn lock(root: &Path) -> Result<File, RunDirError> {
     let path = root.join(".lock");
     let mut file = OpenOptions::new()
@@ -411,6 +427,17 @@ mod tests {
         let err = RunDir::open(&other, Reuse::Force, CONFIG, "x", &build()).expect_err("refuse");
         assert!(matches!(err, RunDirError::NotARun(_)), "{err}");
         assert!(other.join("precious.txt").exists());
+    }
+
+    #[test]
+    fn held_by_names_the_holder_and_frees_after_drop() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let root = dir.path().join("run");
+        assert_eq!(held_by(&root), None, "no run directory");
+        let run = RunDir::open(&root, Reuse::Refuse, CONFIG, "a", &build()).expect("open");
+        assert_eq!(held_by(&root), Some(std::process::id()));
+        drop(run);
+        assert_eq!(held_by(&root), None);
     }
 
     #[test]
