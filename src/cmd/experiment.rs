@@ -1113,7 +1113,7 @@ fn submit(args: &SubmitArgs) -> anyhow::Result<()> {
         }
         let name = kind.name();
         let mut s = format!(
-            "#!/bin/bash\n#SBATCH --job-name=lodac-{}-{name}\n#SBATCH --array=0-{}\n#SBATCH --requeue\n#SBATCH --output={}/%x-%a.out\n",
+            "#!/bin/bash\n#SBATCH --job-name=lodac-{}-{name}\n#SBATCH --array=0-{}\n#SBATCH --requeue\n#SBATCH --open-mode=append\n#SBATCH --output={}/%x-%a.out\n",
             exp.file.experiment.name,
             n - 1,
             script_dir.join("logs").display()

@@ -5,6 +5,8 @@
 //!   `third_party/mujoco/lib`, where `.cargo/config.toml` points the `mujoco` feature's build at it;
 //! - `parity`: create `.venv-parity` (dm_control, scripts/parity/requirements.txt), build `lodac` with
 //!   `--features mujoco` and compare `walker_walk` with dm_control step by step (scripts/parity/walker_parity.py);
+//! - `setup-slurm`: install Slurm and munge from Debian's packages (slurmctld, slurmd, slurm-client, munge;
+//!   as root), for the test that runs `lodac experiment submit --slurm` on a one-node cluster (tests/slurm.rs);
 //! - `ci`: run exactly what CI runs (`.ci/run`: setup, fmt check, clippy, the README's test command).
 
 use std::path::{Path, PathBuf};
@@ -21,13 +23,14 @@ fn main() -> anyhow::Result<()> {
             setup_mujoco(&root)
         }
         "setup-mujoco" => setup_mujoco(&root),
+        "setup-slurm" => setup_slurm(),
         "parity" => parity(&root, std::env::args().skip(2).collect()),
         "ci" => run(Command::new("bash")
             .arg(root.join(".ci/run"))
             .current_dir(&root)),
         _ => {
             eprintln!(
-                "usage: cargo xtask <task>\n\ntasks:\n  setup         create .venv with python/requirements.txt (needed by the tests), then setup-mujoco\n  setup-mujoco  put the pinned MuJoCo 3.17.0 library into third_party/mujoco/lib (for --features mujoco)\n  parity        compare walker_walk with dm_control (creates .venv-parity; extra arguments go to the script)\n  ci            run .ci/run: setup, cargo fmt --check, clippy -D warnings, the test suite"
+                "usage: cargo xtask <task>\n\ntasks:\n  setup         create .venv with python/requirements.txt (needed by the tests), then setup-mujoco\n  setup-mujoco  put the pinned MuJoCo 3.17.0 library into third_party/mujoco/lib (for --features mujoco)\n  setup-slurm   install Slurm and munge from Debian's packages (root; for tests/slurm.rs)\n  parity        compare walker_walk with dm_control (creates .venv-parity; extra arguments go to the script)\n  ci            run .ci/run: setup, cargo fmt --check, clippy -D warnings, the test suite"
             );
             if task.is_empty() || task == "help" || task == "--help" {
                 Ok(())
@@ -63,6 +66,49 @@ fn setup(root: &Path) -> anyhow::Result<()> {
         "import numpy, scipy, tensorboard; from tensorboard.backend.event_processing import event_accumulator",
     ]))?;
     eprintln!("python environment ready: {}", python.display());
+    Ok(())
+}
+
+/// Slurm's controller, node daemon and clients, and munge (its authentication), from Debian's
+/// packages, unless they are installed already. The services are not started here: the test starts a
+/// cluster of its own.
+fn setup_slurm() -> anyhow::Result<()> {
+    let have = |bin: &str| {
+        ["/usr/sbin", "/usr/bin", "/sbin"]
+            .iter()
+            .any(|d| Path::new(d).join(bin).is_file())
+    };
+    if ["slurmctld", "slurmd", "sbatch", "munged"]
+        .iter()
+        .all(|b| have(b))
+    {
+        eprintln!("slurm and munge are installed");
+        return Ok(());
+    }
+    let packages = ["slurmctld", "slurmd", "slurm-client", "munge"];
+    let install = || {
+        Command::new("apt-get")
+            .args(["install", "-y", "--no-install-recommends"])
+            .args(packages)
+            .env("DEBIAN_FRONTEND", "noninteractive")
+            .status()
+    };
+    match install() {
+        Ok(s) if s.success() => {}
+        // A machine whose package lists are stale or empty: refresh them once.
+        Ok(_) => {
+            run(Command::new("apt-get").arg("update"))?;
+            run(Command::new("apt-get")
+                .args(["install", "-y", "--no-install-recommends"])
+                .args(packages)
+                .env("DEBIAN_FRONTEND", "noninteractive"))?;
+        }
+        Err(e) => bail!(
+            "setup-slurm needs Debian's apt-get (as root) to install {}: {e}",
+            packages.join(", ")
+        ),
+    }
+    eprintln!("slurm and munge installed");
     Ok(())
 }
 

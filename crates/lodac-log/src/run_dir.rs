@@ -124,10 +124,12 @@ impl RunDir {
         build: &BuildInfo,
         extendable: &[&str],
     ) -> Result<Self, RunDirError> {
+        // The lock file and the temporary files of killed atomic writes are not a run: a process
+        // killed while writing its first `config.toml` leaves only those, and its rerun starts afresh.
         let has_files = root.is_dir()
             && fs::read_dir(root)
                 .map_err(io(root))?
-                .any(|e| e.is_ok_and(|e| e.file_name() != ".lock"));
+                .any(|e| e.is_ok_and(|e| !is_bookkeeping(&e.file_name())));
         let is_run = root.join("config.toml").is_file();
         if has_files {
             match reuse {
@@ -140,6 +142,7 @@ impl RunDir {
         }
         fs::create_dir_all(root).map_err(io(root))?;
         let lock = lock(root)?;
+        remove_stale_temporaries(root)?;
         let resumed = has_files && reuse == Reuse::Resume;
         if has_files && reuse == Reuse::Force {
             clear(root)?;
@@ -244,6 +247,26 @@ fn lock(root: &Path) -> Result<File, RunDirError> {
     file.set_len(0).map_err(io(&path))?;
     writeln!(file, "{}", std::process::id()).map_err(io(&path))?;
     Ok(file)
+}
+
+/// `.lock`, or a temporary file of an atomic write (`.{name}.{pid}.tmp`, `lodac_core::fs`).
+fn is_bookkeeping(name: &std::ffi::OsStr) -> bool {
+    let name = name.to_string_lossy();
+    name == ".lock" || (name.starts_with('.') && name.ends_with(".tmp"))
+}
+
+/// Remove the temporary files that killed writers left in `root`: only the lock holder writes there,
+/// and we hold the lock.
+fn remove_stale_temporaries(root: &Path) -> Result<(), RunDirError> {
+    for entry in fs::read_dir(root).map_err(io(root))? {
+        let entry = entry.map_err(io(root))?;
+        let name = entry.file_name();
+        if name != ".lock" && is_bookkeeping(&name) {
+            let path = entry.path();
+            fs::remove_file(&path).map_err(io(&path))?;
+        }
+    }
+    Ok(())
 }
 
 /// Remove everything in `root` except the lock file we hold.
@@ -427,6 +450,27 @@ mod tests {
         let err = RunDir::open(&other, Reuse::Force, CONFIG, "x", &build()).expect_err("refuse");
         assert!(matches!(err, RunDirError::NotARun(_)), "{err}");
         assert!(other.join("precious.txt").exists());
+    }
+
+    #[test]
+    fn a_writer_killed_before_its_first_config_leaves_a_folder_that_opens_afresh() {
+        // Found by `lodac experiment` on Slurm: a task requeued while writing `config.toml` left only
+        // `.lock` and the temporary file, and its rerun was refused ("already holds a run").
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let root = tmp.path().join("r");
+        fs::create_dir_all(&root).expect("mkdir");
+        fs::write(root.join(".lock"), "1\n").expect("write");
+        fs::write(root.join(".config.toml.4242.tmp"), "[run]\nseed =").expect("write");
+        let dir = RunDir::open(&root, Reuse::Refuse, CONFIG, "again", &build()).expect("open");
+        assert!(!dir.resumed());
+        assert!(
+            !root.join(".config.toml.4242.tmp").exists(),
+            "stale temporary removed"
+        );
+        assert_eq!(
+            fs::read_to_string(root.join("config.toml")).expect("config"),
+            CONFIG
+        );
     }
 
     #[test]
