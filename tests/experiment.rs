@@ -278,3 +278,83 @@ fn a_stage_task_needs_its_prerequisites_and_slurm_scripts_run_the_stages() {
     let out = lodac(&["experiment", "submit", file_arg]);
     assert!(stderr(&out).contains("--slurm"), "{}", stderr(&out));
 }
+
+#[test]
+fn a_given_dataset_folder_is_addressed_as_pipeline_dataset_dir_addresses_it() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let data = tmp.path().join("data");
+    common::make_random_dataset(&data, 200, 2);
+    let data_arg = data.to_str().expect("utf-8");
+    // Deterministic data given to a deterministic cell (random/seed0); the other cells make theirs.
+    let file = grid_file(
+        tmp.path(),
+        &format!("[experiment.dataset_dirs]\n\"deterministic/random/seed0\" = \"{data_arg}\"\n"),
+    );
+    let file_arg = file.to_str().expect("utf-8");
+    let runs = format!("run.runs_dir={}", tmp.path().join("runs").display());
+    let plan = stdout(&ok(lodac(&[
+        "pipeline",
+        "--task",
+        "point_mass_risky",
+        "--dataset-dir",
+        data_arg,
+        "--preset",
+        "debug",
+        "--set",
+        &runs,
+        "--set",
+        "run.seed=0",
+        "--plan",
+    ])));
+    let wm = plan
+        .lines()
+        .find(|l| l.trim_start().starts_with("world_model"))
+        .and_then(|l| l.split_whitespace().last())
+        .expect("a world model folder")
+        .to_string();
+    // Train only the world models: the given dataset's is the pipeline's.
+    ok(lodac(&[
+        "-q",
+        "experiment",
+        "run",
+        file_arg,
+        "--stage",
+        "dataset",
+    ]));
+    ok(lodac(&[
+        "-q",
+        "experiment",
+        "run",
+        file_arg,
+        "--stage",
+        "world-model",
+    ]));
+    assert!(
+        Path::new(&wm).join("done.json").is_file(),
+        "{wm} not trained"
+    );
+    let status = stdout(&ok(lodac(&["experiment", "status", file_arg])));
+    assert!(
+        status.contains("4 pending") && status.contains("pending agent"),
+        "{status}"
+    );
+
+    // Errors name the key: a cell that is not in the grid, a dataset of the other reward.
+    let bad = |dirs: &str| {
+        let f = grid_file(tmp.path(), &format!("[experiment.dataset_dirs]\n{dirs}\n"));
+        let out = lodac(&["experiment", "status", f.to_str().expect("utf-8")]);
+        assert!(!out.status.success(), "accepted {dirs}");
+        stderr(&out)
+    };
+    let err = bad(&format!("\"stochastic/random/seed0\" = \"{data_arg}\""));
+    assert!(
+        err.contains("stochastic/random/seed0") && err.contains("not a reward/dataset/seedN"),
+        "{err}"
+    );
+    let missing = tmp.path().join("nothing");
+    let err = bad(&format!(
+        "\"deterministic/random/seed1\" = \"{}\"",
+        missing.display()
+    ));
+    assert!(err.contains("no manifest.json"), "{err}");
+}

@@ -170,6 +170,12 @@ pub struct ExperimentSpec {
     /// SAC datasets act with tanh(mean) instead of sampled actions.
     #[serde(default)]
     pub deterministic_actions: bool,
+    /// Existing dataset folders for some cells, instead of the behaviour and dataset stages: keys
+    /// `reward/dataset/seedN` (e.g. `stochastic/medium/seed0`), folders relative to the working
+    /// directory (as `run.runs_dir`). The world models and agents of those cells are addressed by the
+    /// folder's episode bytes, as `lodac pipeline --dataset-dir` does, so runs made that way are found.
+    #[serde(default)]
+    pub dataset_dirs: BTreeMap<String, PathBuf>,
     /// The paper's numbers to print beside ours (a `paper-numbers.toml`, relative to the experiment
     /// file), used when its task is this experiment's.
     #[serde(default)]
@@ -305,6 +311,35 @@ fn parse_value<T: ValueEnum>(key: &str, value: &str) -> anyhow::Result<T> {
     })
 }
 
+/// A given dataset folder exists and its reward is the cell's: App. B's relabelling on for a
+/// stochastic cell, off for a deterministic one.
+fn check_given_dataset(dir: &Path, stochastic: bool) -> anyhow::Result<()> {
+    let manifest = dir.join("manifest.json");
+    anyhow::ensure!(
+        manifest.is_file(),
+        "{}: no dataset there (no manifest.json); make it first (e.g. scripts/walker.sh, or `lodac \
+         dataset make`)",
+        dir.display()
+    );
+    let m = lodac_data::Manifest::read(&manifest)?;
+    anyhow::ensure!(
+        m.stochastic_reward.enabled == stochastic,
+        "{}: a dataset with the {} reward, for a {} cell",
+        dir.display(),
+        if m.stochastic_reward.enabled {
+            "stochastic"
+        } else {
+            "deterministic"
+        },
+        if stochastic {
+            "stochastic"
+        } else {
+            "deterministic"
+        }
+    );
+    Ok(())
+}
+
 /// Every entry of `values` once, and at least one.
 fn check_list<T: PartialEq + std::fmt::Debug>(key: &str, values: &[T]) -> anyhow::Result<()> {
     anyhow::ensure!(!values.is_empty(), "experiment.{key}: the list is empty");
@@ -377,6 +412,25 @@ impl Experiment {
             );
         }
 
+        for key in spec.dataset_dirs.keys() {
+            let known = spec.rewards.iter().any(|r| {
+                spec.datasets.iter().any(|d| {
+                    spec.seeds
+                        .iter()
+                        .any(|seed| key == &format!("{r}/{d}/seed{seed}"))
+                })
+            });
+            anyhow::ensure!(
+                known,
+                "{}: experiment.dataset_dirs: `{key}` is not a reward/dataset/seedN of this grid (e.g. \
+                 `{}/{}/seed{}`)",
+                path.display(),
+                spec.rewards[0],
+                spec.datasets[0],
+                spec.seeds[0]
+            );
+        }
+
         let mut cells = Vec::new();
         for reward in &spec.rewards {
             for (dataset, &kind) in spec.datasets.iter().zip(&datasets) {
@@ -387,6 +441,17 @@ impl Experiment {
                         if let Some(e) = spec.eval_episodes {
                             set.push(format!("pipeline.eval_episodes={e}"));
                         }
+                        let given = spec
+                            .dataset_dirs
+                            .get(&format!("{reward}/{dataset}/seed{seed}"));
+                        if let Some(dir) = given {
+                            check_given_dataset(dir, reward == "stochastic").with_context(|| {
+                                format!(
+                                    "{}: experiment.dataset_dirs.\"{reward}/{dataset}/seed{seed}\"",
+                                    path.display()
+                                )
+                            })?;
+                        }
                         let args = PipelineArgs {
                             task: spec.task.clone(),
                             dataset: kind,
@@ -394,7 +459,7 @@ impl Experiment {
                             deterministic: reward == "deterministic",
                             deterministic_actions: spec.deterministic_actions,
                             behaviour_run: None,
-                            dataset_dir: None,
+                            dataset_dir: given.cloned(),
                             until: None,
                             record: None,
                             plan: false,
