@@ -199,6 +199,13 @@ fn a_failed_cell_fails_alone_a_rerun_finishes_it_and_the_report_follows_from_the
             (iqm - (scores[0] + scores[1]) / 2.0).abs() < 1e-9,
             "{dataset}: IQM {iqm} of {scores:?}"
         );
+        // Resampling two seeds gives {a, a}, {a, b}, {b, a}, {b, b} equally often: a quarter of the
+        // resampled means are the smaller score and a quarter the larger, so the 2.5 and 97.5
+        // percentiles are exactly those two scores.
+        let lower: f64 = row[column(ah, "mean_lower")].parse().expect("a number");
+        let upper: f64 = row[column(ah, "mean_upper")].parse().expect("a number");
+        assert_eq!(lower, scores[0].min(scores[1]), "{dataset}");
+        assert_eq!(upper, scores[0].max(scores[1]), "{dataset}");
     }
     // Each cell's mean is its agent's evaluation report's mean.
     let agent = planned_dir(tmp.path(), "mixed", 0, "eval:lodac");

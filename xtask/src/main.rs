@@ -1,6 +1,6 @@
 //! Project automation, run as `cargo xtask <task>`:
 //! - `setup`: create `./.venv` with the Python packages the tests read files back with (python/requirements.txt),
-//!   then run `setup-mujoco`;
+//!   then run `setup-mujoco`, and `setup-slurm` where it can (as root with apt-get);
 //! - `setup-mujoco`: put the pinned MuJoCo shared library (from the PyPI wheel `mujoco==3.17.0`) into
 //!   `third_party/mujoco/lib`, where `.cargo/config.toml` points the `mujoco` feature's build at it;
 //! - `parity`: create `.venv-parity` (dm_control, scripts/parity/requirements.txt), build `lodac` with
@@ -20,7 +20,8 @@ fn main() -> anyhow::Result<()> {
     match task.as_str() {
         "setup" => {
             setup(&root)?;
-            setup_mujoco(&root)
+            setup_mujoco(&root)?;
+            setup_slurm_where_possible()
         }
         "setup-mujoco" => setup_mujoco(&root),
         "setup-slurm" => setup_slurm(),
@@ -30,7 +31,7 @@ fn main() -> anyhow::Result<()> {
             .current_dir(&root)),
         _ => {
             eprintln!(
-                "usage: cargo xtask <task>\n\ntasks:\n  setup         create .venv with python/requirements.txt (needed by the tests), then setup-mujoco\n  setup-mujoco  put the pinned MuJoCo 3.17.0 library into third_party/mujoco/lib (for --features mujoco)\n  setup-slurm   install Slurm and munge from Debian's packages (root; for tests/slurm.rs)\n  parity        compare walker_walk with dm_control (creates .venv-parity; extra arguments go to the script)\n  ci            run .ci/run: setup, cargo fmt --check, clippy -D warnings, the test suite"
+                "usage: cargo xtask <task>\n\ntasks:\n  setup         create .venv with python/requirements.txt (needed by the tests), then setup-mujoco, and setup-slurm as root\n  setup-mujoco  put the pinned MuJoCo 3.17.0 library into third_party/mujoco/lib (for --features mujoco)\n  setup-slurm   install Slurm and munge from Debian's packages (root; for tests/slurm.rs)\n  parity        compare walker_walk with dm_control (creates .venv-parity; extra arguments go to the script)\n  ci            run .ci/run: setup, cargo fmt --check, clippy -D warnings, the test suite"
             );
             if task.is_empty() || task == "help" || task == "--help" {
                 Ok(())
@@ -109,6 +110,23 @@ fn setup_slurm() -> anyhow::Result<()> {
         ),
     }
     eprintln!("slurm and munge installed");
+    Ok(())
+}
+
+/// `setup-slurm` as root on a machine with apt-get; elsewhere a note on what the Slurm test needs.
+fn setup_slurm_where_possible() -> anyhow::Result<()> {
+    let root_user = Command::new("id")
+        .arg("-u")
+        .output()
+        .is_ok_and(|o| String::from_utf8_lossy(&o.stdout).trim() == "0");
+    let apt = Path::new("/usr/bin/apt-get").is_file();
+    if root_user && apt {
+        return setup_slurm();
+    }
+    eprintln!(
+        "note: tests/slurm.rs needs Slurm and munge (`cargo xtask setup-slurm`, as root on Debian); without \
+         them set LODAC_SKIP_SLURM_TEST=1 to skip that one test"
+    );
     Ok(())
 }
 
