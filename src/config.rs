@@ -157,7 +157,16 @@ pub fn resolve_args(args: &ConfigArgs) -> anyhow::Result<Resolved<LodacConfig>> 
     for expr in &args.set {
         layers.push(Layer::from_set(expr)?);
     }
-    let resolved = resolve(&layers)?;
+    let resolved: Resolved<LodacConfig> = resolve(&layers)?;
+    // The task is a plain string to the schema: name it, its layer and the tasks there are here.
+    let task = &resolved.value.env.task;
+    if let Err(e) = lodac_envs::task_info(task) {
+        let origin = resolved
+            .origins
+            .get("env.task")
+            .map_or("default".to_string(), ToString::to_string);
+        anyhow::bail!("env.task = `{task}` (from {origin}): {e}");
+    }
     apply_log_settings(&resolved.value);
     Ok(resolved)
 }

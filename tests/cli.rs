@@ -2,7 +2,7 @@
 
 mod common;
 
-use common::{lodac, stderr, stdout};
+use common::{lodac, ok, stderr, stdout};
 
 use std::path::Path;
 
@@ -98,6 +98,66 @@ fn bad_config_input_is_a_clear_error() {
 
     let out = lodac(&["config", "show", "--preset", "nope"]);
     assert_eq!(out.status.code(), Some(2), "clap rejects unknown presets");
+}
+
+/// Mistakes a new user makes, each with the words its error must contain.
+#[test]
+fn command_line_mistakes_name_what_was_typed() {
+    // One field of a tagged table keeps the others.
+    let out = ok(lodac(&[
+        "config",
+        "show",
+        "--preset",
+        "cpu",
+        "--set",
+        "lodac.risk.alpha=0.5",
+    ]));
+    let shown = stdout(&out);
+    assert!(
+        shown.contains("[lodac.risk]\nkind = \"cvar\"\nalpha = 0.5"),
+        "{shown}"
+    );
+    let cases: [(&[&str], &[&str]); 6] = [
+        (
+            &["config", "show", "--set", "lodac.risk.eta=0.5"],
+            &[
+                "eta",
+                "`lodac.risk` (from --set lodac.risk.eta=0.5)",
+                "kind=\"cvar\"",
+            ],
+        ),
+        (
+            &["config", "show", "--set", "lodac.critic_lr=fast"],
+            &["lodac.critic_lr", "--set lodac.critic_lr=fast"],
+        ),
+        (
+            &["config", "show", "--set", "lodac.nosuch=1"],
+            &["lodac.nosuch", "--set"],
+        ),
+        (&["config", "show", "--set", "env.task=nosuch"], &["nosuch"]),
+        (
+            &[
+                "pipeline",
+                "--task",
+                "point_mass_risky",
+                "--algo",
+                "lodac,nosuch",
+            ],
+            &["nosuch", "lompo"],
+        ),
+        (
+            &["agent", "train", "--algo", "sac", "--world-model", "x"],
+            &["sac", "lodac-o"],
+        ),
+    ];
+    for (args, words) in cases {
+        let out = lodac(args);
+        assert!(!out.status.success(), "{args:?} succeeded");
+        let err = stderr(&out);
+        for w in words {
+            assert!(err.contains(w), "{args:?}: no `{w}` in:\n{err}");
+        }
+    }
 }
 
 #[test]

@@ -319,7 +319,7 @@ impl ConfigSchema {
                 };
                 self.merge_table(inner, &key, source, target, origins)?;
             } else if let Some(info) = self.keys.get(&key) {
-                let value = check_value(info, value, source)?;
+                let value = merge_compound(into.get(name), check_value(info, value, source)?);
                 into.insert(name.clone(), value);
                 origins.insert(key, source.clone());
             } else {
@@ -336,6 +336,22 @@ impl ConfigSchema {
 }
 
 /// Sections are always tables in a table built from defaults; nothing to do if a layer broke that.
+/// A table given for a compound key (a tagged enum such as `lodac.risk`) updates the fields of the value
+/// it replaces, so that `--set lodac.risk.alpha=0.5` keeps its `kind`; a table that names another `kind`
+/// (the variant tag) replaces the value whole, since the old variant's fields need not exist in the new.
+fn merge_compound(old: Option<&Value>, new: Value) -> Value {
+    match (old, new) {
+        (Some(Value::Table(old)), Value::Table(new))
+            if new.get("kind").is_none_or(|k| old.get("kind") == Some(k)) =>
+        {
+            let mut merged = old.clone();
+            merged.extend(new);
+            Value::Table(merged)
+        }
+        (_, new) => new,
+    }
+}
+
 fn unreachable_section(key: &str) {
     debug_assert!(false, "section {key} is not a table");
 }
@@ -576,7 +592,26 @@ where
         schema.merge(layer, &mut table, &mut origins)?;
     }
     let text = toml::to_string(&table).map_err(|e| ConfigError::Invalid(e.to_string()))?;
-    let value: T = toml::from_str(&text).map_err(|e| ConfigError::Invalid(e.to_string()))?;
+    let value: T = toml::from_str(&text).map_err(|e| {
+        // Only compound keys (tagged enums) reach this check; name those the layers set.
+        let compound: Vec<String> = origins
+            .iter()
+            .filter(|(k, o)| {
+                **o != Source::Default && lookup(&table, k).is_some_and(Value::is_table)
+            })
+            .map(|(k, o)| format!("`{k}` (from {o})"))
+            .collect();
+        let hint = if compound.is_empty() {
+            String::new()
+        } else {
+            format!(
+                "; check {}: set one field with e.g. `--set lodac.risk.alpha=0.5`, or the whole value with \
+                 e.g. `--set 'lodac.risk={{kind=\"cvar\",alpha=0.5}}'` (`lodac config docs` lists each key)",
+                compound.join(", ")
+            )
+        };
+        ConfigError::Invalid(format!("{}{hint}", e.to_string().trim_end()))
+    })?;
     Ok(Resolved {
         value,
         table,
@@ -723,6 +758,53 @@ mod tests {
                 name: None,
             }
         }
+    }
+
+    #[derive(Serialize, Deserialize, JsonSchema, Debug, PartialEq, Default)]
+    #[serde(default, deny_unknown_fields)]
+    struct WithMeasure {
+        /// Section.
+        algo: WithMeasureAlgo,
+    }
+
+    #[derive(Serialize, Deserialize, JsonSchema, Debug, PartialEq, Default)]
+    #[serde(default, deny_unknown_fields)]
+    struct WithMeasureAlgo {
+        /// A tagged enum.
+        risk: Measure,
+    }
+
+    #[derive(Serialize, Deserialize, JsonSchema, Debug, PartialEq)]
+    #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+    enum Measure {
+        Neutral,
+        Cvar { alpha: f64 },
+        Wang { eta: f64 },
+    }
+
+    impl Default for Measure {
+        fn default() -> Self {
+            Measure::Cvar { alpha: 0.7 }
+        }
+    }
+
+    #[test]
+    fn one_field_of_a_tagged_enum_keeps_the_others_and_a_new_kind_replaces_it() {
+        let set = |e: &str| Layer::from_set(e).expect("set");
+        let r = resolve::<WithMeasure>(&[set("algo.risk.alpha=0.5")]).expect("resolves");
+        assert_eq!(r.value.algo.risk, Measure::Cvar { alpha: 0.5 });
+        let r = resolve::<WithMeasure>(&[set(r#"algo.risk={kind="wang",eta=0.75}"#)])
+            .expect("resolves");
+        assert_eq!(r.value.algo.risk, Measure::Wang { eta: 0.75 });
+        let r = resolve::<WithMeasure>(&[set(r#"algo.risk={kind="neutral"}"#)]).expect("resolves");
+        assert_eq!(r.value.algo.risk, Measure::Neutral);
+        // A field the variant lacks: the error names the key and the layer that set it.
+        let err = resolve::<WithMeasure>(&[set("algo.risk.eta=0.5")]).expect_err("cvar has no eta");
+        let text = err.to_string();
+        assert!(
+            text.contains("eta") && text.contains("`algo.risk` (from --set algo.risk.eta=0.5)"),
+            "{text}"
+        );
     }
 
     fn layer(source: Source, text: &str) -> Layer {

@@ -13,7 +13,7 @@ use crate::render::{MAX_IMAGE_SIZE, MIN_IMAGE_SIZE};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct EnvConfig {
-    /// Task name, one of `lodac envs list` (e.g. `point_mass_risky`, `cartpole_swingup`).
+    /// Task name, one of `lodac env list` (e.g. `point_mass_risky`, `cartpole_swingup`).
     pub task: String,
     /// Side of the square RGB image observation, in pixels (the paper and V-D4RL use 64).
     #[schemars(range(min = 16, max = 1024))]
