@@ -244,3 +244,77 @@ fn a_given_dataset_folder_is_addressed_by_its_episodes() {
     ]);
     assert!(!out.status.success());
 }
+
+/// Two pipelines on one `runs_dir` at once (as two experiment runners on a cluster): both finish with
+/// the same results, and every stage is trained once, by one of them.
+#[test]
+fn two_pipelines_on_one_runs_dir_train_each_stage_once() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let runs = format!("run.runs_dir={}", tmp.path().display());
+    let args = [
+        "pipeline",
+        "--task",
+        "point_mass_risky",
+        "--dataset",
+        "mixed",
+        "--algo",
+        "lodac,lompo",
+        "--preset",
+        "debug",
+        "--set",
+        &runs,
+    ];
+    let spawn = || {
+        std::process::Command::new(env!("CARGO_BIN_EXE_lodac"))
+            .args(args)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("spawn lodac")
+    };
+    let first = spawn();
+    // Start the second once the first holds a stage (its world model), so that they overlap.
+    let started = std::time::Instant::now();
+    let pipeline = tmp.path().join("pipeline");
+    while !std::fs::read_dir(&pipeline).is_ok_and(|d| {
+        d.flatten()
+            .any(|e| e.file_name().to_string_lossy().starts_with("world-model-"))
+    }) {
+        assert!(
+            started.elapsed().as_secs() < 60,
+            "the first pipeline made no world model"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let second = spawn();
+    let outputs = [first, second].map(|c| c.wait_with_output().expect("wait"));
+    let texts: Vec<String> = outputs
+        .iter()
+        .map(|o| {
+            assert!(o.status.success(), "{}", common::stderr(o));
+            stdout(o)
+        })
+        .collect();
+    assert!(
+        texts[1].contains("being made by another process"),
+        "the second did not wait:\n{}",
+        texts[1]
+    );
+    let table = |s: &str| s[s.find("results").expect("table")..].to_string();
+    assert_eq!(table(&texts[0]), table(&texts[1]));
+    for entry in std::fs::read_dir(&pipeline)
+        .expect("pipeline folder")
+        .flatten()
+    {
+        let commands = entry.path().join("command.txt");
+        if commands.is_file() {
+            let text = std::fs::read_to_string(&commands).expect("command.txt");
+            assert_eq!(
+                text.lines().count(),
+                1,
+                "{} trained twice:\n{text}",
+                entry.path().display()
+            );
+        }
+    }
+}

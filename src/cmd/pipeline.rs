@@ -357,21 +357,61 @@ pub fn plan(args: &PipelineArgs) -> anyhow::Result<Plan> {
     })
 }
 
-/// Run `stage` unless `done` says it is finished; its record either way.
+/// How often a pipeline waiting for another process's stage looks again.
+const WAIT_POLL: std::time::Duration = std::time::Duration::from_secs(1);
+
+/// Whether `error` is a run directory held by another process.
+fn is_locked(error: &anyhow::Error) -> bool {
+    error.chain().any(|c| {
+        matches!(
+            c.downcast_ref::<lodac_log::run_dir::RunDirError>(),
+            Some(lodac_log::run_dir::RunDirError::Locked(..))
+        )
+    })
+}
+
+/// Run a stage unless `done` says it is finished; its record either way. While another process holds
+/// the stage's run directory (a second pipeline or experiment runner on the same `runs_dir`, as on a
+/// cluster), wait for it: when it finishes, the stage is reused; when it stops unfinished, it is run
+/// here.
 fn run_stage(
     name: &str,
     dir: &Path,
-    done: bool,
-    run: impl FnOnce() -> anyhow::Result<()>,
+    done: impl Fn() -> bool,
+    mut run: impl FnMut() -> anyhow::Result<()>,
 ) -> anyhow::Result<StageRecord> {
     let started = Instant::now();
-    if !done {
-        run()?;
-    }
+    let mut said = false;
+    let mut wait = |pid: Option<u32>| {
+        if !said {
+            let by = pid.map_or(String::new(), |p| format!(" (pid {p})"));
+            println!(
+                "[pipeline] {name}: {} is being made by another process{by}; waiting for it",
+                dir.display()
+            );
+            said = true;
+        }
+        std::thread::sleep(WAIT_POLL);
+    };
+    let reused = loop {
+        if done() {
+            break true;
+        }
+        if let Some(pid) = lodac_log::run_dir::held_by(dir) {
+            wait(Some(pid));
+            continue;
+        }
+        match run() {
+            Ok(()) => break false,
+            // Taken between our look and our open: wait for that process instead.
+            Err(e) if is_locked(&e) => wait(None),
+            Err(e) => return Err(e),
+        }
+    };
     Ok(StageRecord {
         stage: name.into(),
         dir: dir.to_path_buf(),
-        reused: done,
+        reused,
         secs: started.elapsed().as_secs_f64(),
     })
 }
@@ -429,16 +469,21 @@ impl Plan {
             }
             BehaviourSource::Trained(s) => s,
         };
-        run_stage("behaviour", &stage.dir, self.behaviour_done(), || {
-            println!("[pipeline] behaviour policy: {}", stage.dir.display());
-            crate::cmd::behaviour::train_command(crate::cmd::behaviour::TrainArgs {
-                task: self.task.clone(),
-                steps: self.config.pipeline.behaviour_steps,
-                run: run_args(&stage.dir),
-                config: self.user_layers.clone(),
-            })?;
-            mark_done(&stage.dir, &stage.key)
-        })
+        run_stage(
+            "behaviour",
+            &stage.dir,
+            || self.behaviour_done(),
+            || {
+                println!("[pipeline] behaviour policy: {}", stage.dir.display());
+                crate::cmd::behaviour::train_command(crate::cmd::behaviour::TrainArgs {
+                    task: self.task.clone(),
+                    steps: self.config.pipeline.behaviour_steps,
+                    run: run_args(&stage.dir),
+                    config: self.user_layers.clone(),
+                })?;
+                mark_done(&stage.dir, &stage.key)
+            },
+        )
         .map(Some)
     }
 
@@ -454,57 +499,69 @@ impl Plan {
             });
         }
         let dir = &self.dataset.dir;
-        run_stage("dataset", dir, self.dataset_done(), || {
-            println!("[pipeline] dataset: {}", dir.display());
-            let behaviour = match (self.dataset_kind, &self.behaviour) {
-                (PipelineDataset::Random, _) => Behaviour::Policy(GeneratorPolicy::Random),
-                (PipelineDataset::Scripted, _) => Behaviour::Policy(GeneratorPolicy::Scripted),
-                (PipelineDataset::Mixed, _) => Behaviour::Policy(GeneratorPolicy::Mixed),
-                (kind, BehaviourSource::Given(s) | BehaviourSource::Trained(s)) => Behaviour::Sac {
-                    kind: match kind {
-                        PipelineDataset::Medium => SacKind::Medium,
-                        PipelineDataset::ExpertReplay => SacKind::ExpertReplay,
-                        _ => SacKind::Expert,
-                    },
-                    run_dir: s.dir.clone(),
-                },
-                (kind, BehaviourSource::None) => {
-                    anyhow::bail!("the {} dataset needs a behaviour policy", kind.name())
-                }
-            };
-            let p = &self.config.pipeline;
-            let summary = crate::datasets::make_dataset(&MakeDatasetOptions {
-                config: self.config.clone(),
-                task: Some(self.task.clone()),
-                behaviour,
-                transitions: p.dataset_transitions,
-                stochastic: self.stochastic,
-                deterministic_actions: self.deterministic_actions,
-                replay_part: ReplayPart::default(),
-                reference_episodes: p.reference_episodes,
-                out: dir.clone(),
-            })?;
-            println!(
-                "[pipeline]   {} episodes, {} transitions in {:.0} s",
-                summary.manifest.episodes, summary.manifest.transitions, summary.total_secs
-            );
-            Ok(())
-        })
+        run_stage(
+            "dataset",
+            dir,
+            || self.dataset_done(),
+            || {
+                println!("[pipeline] dataset: {}", dir.display());
+                let behaviour = match (self.dataset_kind, &self.behaviour) {
+                    (PipelineDataset::Random, _) => Behaviour::Policy(GeneratorPolicy::Random),
+                    (PipelineDataset::Scripted, _) => Behaviour::Policy(GeneratorPolicy::Scripted),
+                    (PipelineDataset::Mixed, _) => Behaviour::Policy(GeneratorPolicy::Mixed),
+                    (kind, BehaviourSource::Given(s) | BehaviourSource::Trained(s)) => {
+                        Behaviour::Sac {
+                            kind: match kind {
+                                PipelineDataset::Medium => SacKind::Medium,
+                                PipelineDataset::ExpertReplay => SacKind::ExpertReplay,
+                                _ => SacKind::Expert,
+                            },
+                            run_dir: s.dir.clone(),
+                        }
+                    }
+                    (kind, BehaviourSource::None) => {
+                        anyhow::bail!("the {} dataset needs a behaviour policy", kind.name())
+                    }
+                };
+                let p = &self.config.pipeline;
+                let summary = crate::datasets::make_dataset(&MakeDatasetOptions {
+                    config: self.config.clone(),
+                    task: Some(self.task.clone()),
+                    behaviour,
+                    transitions: p.dataset_transitions,
+                    stochastic: self.stochastic,
+                    deterministic_actions: self.deterministic_actions,
+                    replay_part: ReplayPart::default(),
+                    reference_episodes: p.reference_episodes,
+                    out: dir.clone(),
+                })?;
+                println!(
+                    "[pipeline]   {} episodes, {} transitions in {:.0} s",
+                    summary.manifest.episodes, summary.manifest.transitions, summary.total_secs
+                );
+                Ok(())
+            },
+        )
     }
 
     /// Stage 3: train the world model.
     pub fn run_world_model(&self) -> anyhow::Result<StageRecord> {
         let wm = &self.world_model;
-        run_stage("world_model", &wm.dir, self.world_model_done(), || {
-            println!("[pipeline] world model: {}", wm.dir.display());
-            crate::cmd::world_model::train(crate::cmd::world_model::TrainArgs {
-                dataset: self.dataset.dir.clone(),
-                stop_after: None,
-                run: run_args(&wm.dir),
-                config: self.layers.clone(),
-            })?;
-            mark_done(&wm.dir, &wm.key)
-        })
+        run_stage(
+            "world_model",
+            &wm.dir,
+            || self.world_model_done(),
+            || {
+                println!("[pipeline] world model: {}", wm.dir.display());
+                crate::cmd::world_model::train(crate::cmd::world_model::TrainArgs {
+                    dataset: self.dataset.dir.clone(),
+                    stop_after: None,
+                    run: run_args(&wm.dir),
+                    config: self.layers.clone(),
+                })?;
+                mark_done(&wm.dir, &wm.key)
+            },
+        )
     }
 
     /// Stage 4: train agent `i`.
@@ -513,7 +570,7 @@ impl Plan {
         run_stage(
             &format!("agent:{}", algo.name()),
             &agent.dir,
-            self.agent_done(i),
+            || self.agent_done(i),
             || {
                 println!("[pipeline] agent {}: {}", algo.name(), agent.dir.display());
                 crate::cmd::agent::train(&crate::cmd::agent::TrainArgs {
@@ -536,7 +593,7 @@ impl Plan {
         let record = run_stage(
             &format!("eval:{}", algo.name()),
             &eval_dir,
-            self.eval_done(i),
+            || self.eval_done(i),
             || {
                 println!("[pipeline] evaluation {}: {episodes} episodes", algo.name());
                 crate::cmd::eval::evaluate(&EvalArgs {

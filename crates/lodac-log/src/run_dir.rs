@@ -71,8 +71,13 @@ pub enum RunDirError {
         keys: String,
     },
     /// Another process holds the lock.
-    #[error("run directory {0} is in use by another lodac process (lock file {0}/.lock)")]
-    Locked(PathBuf),
+    #[error(
+        "run directory {} is in use by another lodac process{} (lock file {}/.lock)",
+        .0.display(),
+        .1.map_or(String::new(), |pid| format!(", pid {pid}")),
+        .0.display()
+    )]
+    Locked(PathBuf, Option<u32>),
     /// A file operation failed.
     #[error("run directory {path}: {error}")]
     Io {
@@ -241,7 +246,12 @@ fn lock(root: &Path) -> Result<File, RunDirError> {
         .map_err(io(&path))?;
     match file.try_lock() {
         Ok(()) => {}
-        Err(fs::TryLockError::WouldBlock) => return Err(RunDirError::Locked(root.to_path_buf())),
+        Err(fs::TryLockError::WouldBlock) => {
+            let pid = fs::read_to_string(&path)
+                .ok()
+                .and_then(|t| t.trim().parse().ok());
+            return Err(RunDirError::Locked(root.to_path_buf(), pid));
+        }
         Err(fs::TryLockError::Error(error)) => return Err(RunDirError::Io { path, error }),
     }
     file.set_len(0).map_err(io(&path))?;
@@ -490,6 +500,14 @@ mod tests {
         let root = tmp.path().join("r");
         let _held = RunDir::open(&root, Reuse::Refuse, CONFIG, "a", &build()).expect("open");
         let err = RunDir::open(&root, Reuse::Resume, CONFIG, "b", &build()).expect_err("locked");
-        assert!(matches!(err, RunDirError::Locked(_)), "{err}");
+        assert!(
+            matches!(err, RunDirError::Locked(_, Some(pid)) if pid == std::process::id()),
+            "{err}"
+        );
+        assert!(
+            err.to_string()
+                .contains(&format!("pid {}", std::process::id())),
+            "{err}"
+        );
     }
 }
