@@ -151,12 +151,7 @@ fn command_line_mistakes_name_what_was_typed() {
         ),
     ];
     for (args, words) in cases {
-        let out = lodac(args);
-        assert!(!out.status.success(), "{args:?} succeeded");
-        let err = stderr(&out);
-        for w in words {
-            assert!(err.contains(w), "{args:?}: no `{w}` in:\n{err}");
-        }
+        common::fails_with(args, words);
     }
 }
 

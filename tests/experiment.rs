@@ -236,32 +236,22 @@ fn a_stage_task_needs_its_prerequisites_and_slurm_scripts_run_the_stages() {
         "[slurm]\npartition = \"cpu\"\ntime = \"00:05:00\"\nextra = [\"#SBATCH --mem=1G\"]\n",
     );
     let file_arg = file.to_str().expect("utf-8");
-    let out = lodac(&[
-        "experiment",
-        "run",
-        file_arg,
-        "--stage",
-        "agent",
-        "--index",
-        "0",
-    ]);
-    assert!(!out.status.success());
-    let err = stderr(&out);
-    assert!(err.contains("dataset stage is not finished"), "{err}");
-    let out = lodac(&[
-        "experiment",
-        "run",
-        file_arg,
-        "--stage",
-        "agent",
-        "--index",
-        "9",
-    ]);
-    assert!(
-        stderr(&out).contains("has 4 agent stage(s)"),
-        "{}",
-        stderr(&out)
-    );
+    let stage = |index: &str, words: &[&str]| {
+        common::fails_with(
+            &[
+                "experiment",
+                "run",
+                file_arg,
+                "--stage",
+                "agent",
+                "--index",
+                index,
+            ],
+            words,
+        )
+    };
+    stage("0", &["dataset stage is not finished"]);
+    stage("9", &["has 4 agent stage(s)"]);
 
     let out = ok(lodac(&[
         "experiment",

@@ -62,20 +62,17 @@ fn debug_pipeline_runs_every_stage_and_reuses_finished_ones() {
     // An unknown task is an error before any folder is made.
     let empty = tempfile::tempdir().expect("tempdir");
     let runs_empty = format!("run.runs_dir={}", empty.path().join("runs").display());
-    let out = lodac(&[
-        "pipeline",
-        "--task",
-        "nosuch",
-        "--preset",
-        "debug",
-        "--set",
-        &runs_empty,
-    ]);
-    assert!(!out.status.success());
-    assert!(
-        common::stderr(&out).contains("nosuch"),
-        "{}",
-        common::stderr(&out)
+    common::fails_with(
+        &[
+            "pipeline",
+            "--task",
+            "nosuch",
+            "--preset",
+            "debug",
+            "--set",
+            &runs_empty,
+        ],
+        &["nosuch"],
     );
     assert!(!empty.path().join("runs").exists(), "a folder was made");
     // The same results table.

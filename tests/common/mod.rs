@@ -29,6 +29,17 @@ pub fn ok(out: Output) -> Output {
     out
 }
 
+/// Run `lodac` with `args`, assert it failed, and return its standard error with each of `words` in it.
+pub fn fails_with(args: &[&str], words: &[&str]) -> String {
+    let out = lodac(args);
+    assert!(!out.status.success(), "{args:?} succeeded");
+    let err = stderr(&out);
+    for w in words {
+        assert!(err.contains(w), "{args:?}: no `{w}` in:\n{err}");
+    }
+    err
+}
+
 /// `lodac dataset make` of `transitions` random-policy point_mass_risky transitions into `out`, with
 /// `reference_episodes` episodes per reference return.
 pub fn make_random_dataset(out: &std::path::Path, transitions: u32, reference_episodes: u32) {
