@@ -132,3 +132,99 @@ fn trains_an_agent_and_evaluates_it_from_pixels() {
         stderr(&out)
     );
 }
+
+/// `--resume` may change an agent's learning rates. LOMPO driven to NaN that way (learning rates of 1)
+/// stops, naming the metric and its last good checkpoint, and `--resume` with sane rates continues
+/// from it. The other four agents stay finite at rates of 1 (gradient clipping and Adam's bounded
+/// steps; measured to 1000 updates), so for them the test checks the resume with changed rates.
+#[test]
+fn a_resume_may_change_the_learning_rates_and_a_diverged_agent_continues_from_its_checkpoint() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let path = |p: &str| tmp.path().join(p).to_str().expect("utf8").to_string();
+    let (data, wm) = (path("data"), path("wm"));
+    common::make_random_dataset(tmp.path().join("data").as_path(), 400, 2);
+    ok(lodac(&[
+        "world-model",
+        "train",
+        "--dataset",
+        &data,
+        "--preset",
+        "debug",
+        "--run-dir",
+        &wm,
+    ]));
+    for (algo, section) in [
+        ("lodac", "lodac"),
+        ("lodac-neutral", "lodac"),
+        ("lompo", "lompo"),
+        ("combo", "combo"),
+        ("lodac-o", "lodac_o"),
+    ] {
+        let run = path(algo);
+        let train = |extra: &[&str]| {
+            let mut args = vec![
+                "agent",
+                "train",
+                "--algo",
+                algo,
+                "--world-model",
+                &wm,
+                "--preset",
+                "debug",
+                "--run-dir",
+                &run,
+                "--set",
+                "agent.checkpoint_every=1",
+            ];
+            args.extend(extra);
+            lodac(&args)
+        };
+        ok(train(&[]));
+        let (critic, actor) = (
+            format!("{section}.critic_lr=1"),
+            format!("{section}.actor_lr=1"),
+        );
+        let out = train(&[
+            "--resume",
+            "--set",
+            "agent.iterations=4",
+            "--set",
+            &critic,
+            "--set",
+            &actor,
+        ]);
+        if algo == "lompo" {
+            assert!(
+                !out.status.success(),
+                "lompo: learning rates of 1 did not diverge"
+            );
+            let err = stderr(&out);
+            assert!(err.contains(" = NaN"), "{err}");
+            assert!(err.contains("the last good checkpoint is"), "{err}");
+            let out = ok(train(&["--resume", "--set", "agent.iterations=4"]));
+            assert!(stdout(&out).contains("40 updates"), "{}", stdout(&out));
+        } else {
+            let out = ok(out);
+            assert!(
+                stdout(&out).contains("40 updates"),
+                "{algo}: {}",
+                stdout(&out)
+            );
+            let config = std::fs::read_to_string(tmp.path().join(algo).join("config.toml"))
+                .expect("config.toml");
+            assert!(
+                config.contains("critic_lr = 1.0"),
+                "{algo}: the new rate is stored"
+            );
+        }
+        // Other keys still may not change on resume.
+        let out = train(&[
+            "--resume",
+            "--set",
+            "agent.iterations=4",
+            "--set",
+            "run.seed=9",
+        ]);
+        assert!(!out.status.success(), "{algo}: a changed seed was accepted");
+    }
+}

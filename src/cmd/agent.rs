@@ -136,6 +136,30 @@ pub fn algo_config_json(algo: Algo, config: &LodacConfig) -> anyhow::Result<serd
     })
 }
 
+/// The configuration section of `algo` (LODAC-neutral reads `[lodac]`).
+pub fn algo_section(algo: Algo) -> &'static str {
+    match algo {
+        Algo::Lodac | Algo::LodacNeutral => "lodac",
+        Algo::Lompo => "lompo",
+        Algo::Combo => "combo",
+        Algo::LodacO => "lodac_o",
+    }
+}
+
+/// The dotted keys of `section`'s learning rates (its keys named `lr` or `*_lr`) in a resolved table.
+pub fn learning_rate_keys(table: &toml::Table, section: &str) -> Vec<String> {
+    table
+        .get(section)
+        .and_then(toml::Value::as_table)
+        .map(|t| {
+            t.keys()
+                .filter(|k| *k == "lr" || k.ends_with("_lr"))
+                .map(|k| format!("{section}.{k}"))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
 /// `[lodac]` with the risk-neutral measure: the quickstart's baseline, identical to LODAC but for the
 /// actor's objective (the expectation of the return quantiles instead of their CVaR).
 fn lodac_neutral(config: &lodac_algos::LodacConfig) -> lodac_algos::LodacConfig {
@@ -233,14 +257,18 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<PathBuf> {
     let dir = args.run.dir(&config.run.runs_dir, &name);
     let command_line = std::env::args().collect::<Vec<_>>().join(" ");
     // `agent.iterations` may grow on --resume: Algorithm 1 continues from the checkpoint, and each
-    // iteration draws from its own streams (`batches.index(i)`, `rollout.index(i)`).
+    // iteration draws from its own streams (`batches.index(i)`, `rollout.index(i)`). The algorithm's
+    // learning rates may change too, to continue a run that diverged from its last good checkpoint.
+    let mut resumable = vec!["agent.iterations".to_string()];
+    resumable.extend(learning_rate_keys(&resolved.table, algo_section(args.algo)));
+    let resumable: Vec<&str> = resumable.iter().map(String::as_str).collect();
     let run_dir = RunDir::open_extendable(
         &dir,
         args.run.reuse(),
         &resolved.to_toml(),
         &command_line,
         &crate::version::build_info(),
-        &["agent.iterations"],
+        &resumable,
     )?;
     let inputs = AgentInputs {
         algo: args.algo,

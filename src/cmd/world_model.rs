@@ -277,7 +277,9 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
         &resolved.to_toml(),
         &command_line,
         &crate::version::build_info(),
-        &["world_model.steps"],
+        // The learning rate may change too, to continue a run that diverged from its last good
+        // checkpoint.
+        &["world_model.steps", "world_model.lr"],
     )?;
     run_dir.write(
         "dataset.txt",
@@ -297,6 +299,17 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
         WorldModelLearner::new(wm.clone(), dataset.action_dim(), &device)
     })?;
     let checkpoint = checkpoint_path(run_dir.path());
+    // A checkpoint is first written as pending and becomes the checkpoint only when its weights give a
+    // finite loss at the next update: a run that diverges (its loss is the first to show it, one update
+    // after the weights went bad) then never names, or resumes from, the weights that diverged. A
+    // pending file left by a killed run was never checked: drop it.
+    let pending = checkpoint.with_file_name("world_model.pending.safetensors");
+    match std::fs::remove_file(&pending) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+            return Err(anyhow::Error::from(e).context(format!("removing {}", pending.display())));
+        }
+        _ => {}
+    }
     let metrics = if run_dir.resumed() && checkpoint.is_file() {
         learner
             .load(&checkpoint)
@@ -327,8 +340,8 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
         let m = learner.train_step(&batch, &mut rng).map_err(|e| {
             if checkpoint.is_file() {
                 anyhow::anyhow!(
-                    "{e}; the last good checkpoint is {} (`--resume` continues from it, e.g. with a \
-                     lower `world_model.lr`)",
+                    "{e}; the last good checkpoint (its weights gave a finite loss) is {} \
+                     (`--resume` continues from it, e.g. with a lower `world_model.lr`)",
                     checkpoint.display()
                 )
             } else {
@@ -339,6 +352,10 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
                 )
             }
         })?;
+        if pending.is_file() {
+            std::fs::rename(&pending, &checkpoint)
+                .with_context(|| format!("promoting {}", pending.display()))?;
+        }
         let step = learner.step;
         let rate = (step - first_step) as f64 / started.elapsed().as_secs_f64().max(1e-9);
         log_metrics(&mut metrics, step, &m, rate)?;
@@ -358,7 +375,9 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
             || stopping
         {
             metrics.flush()?;
-            learner.save(&checkpoint)?;
+            // The last update's weights are the run's result: no next update checks them.
+            let last = step == wm.steps || stopping;
+            learner.save(if last { &checkpoint } else { &pending })?;
             run_dir.write_seeds(&seeds)?;
         }
         if stopping {

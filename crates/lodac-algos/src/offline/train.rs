@@ -232,7 +232,8 @@ pub fn train_offline(
                 if ck_path.is_file() {
                     bail!(
                         "update {updates}: {tag} = {value}; the last good checkpoint is {} \
-                         (`--resume` continues from it)",
+                         (`--resume` continues from it, also with lower learning rates, e.g. \
+                         `--resume --set <algorithm section>.critic_lr=...`)",
                         ck_path.display()
                     );
                 }
