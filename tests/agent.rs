@@ -26,16 +26,7 @@ fn trains_an_agent_and_evaluates_it_from_pixels() {
         "--out",
         &data,
     ]));
-    ok(lodac(&[
-        "world-model",
-        "train",
-        "--dataset",
-        &data,
-        "--preset",
-        "debug",
-        "--run-dir",
-        &wm,
-    ]));
+    common::train_debug_world_model(&data, &wm);
     let train = [
         "agent",
         "train",
@@ -143,16 +134,7 @@ fn a_resume_may_change_the_learning_rates_and_a_diverged_agent_continues_from_it
     let path = |p: &str| tmp.path().join(p).to_str().expect("utf8").to_string();
     let (data, wm) = (path("data"), path("wm"));
     common::make_random_dataset(tmp.path().join("data").as_path(), 400, 2);
-    ok(lodac(&[
-        "world-model",
-        "train",
-        "--dataset",
-        &data,
-        "--preset",
-        "debug",
-        "--run-dir",
-        &wm,
-    ]));
+    common::train_debug_world_model(&data, &wm);
     for (algo, section) in [
         ("lodac", "lodac"),
         ("lodac-neutral", "lodac"),

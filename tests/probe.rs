@@ -16,16 +16,7 @@ fn probes_a_world_model_and_an_agent() {
     let path = |p: &str| tmp.path().join(p).to_str().expect("utf8").to_string();
     let (data, wm, agent) = (path("data"), path("wm"), path("agent"));
     common::make_random_dataset(std::path::Path::new(&data), 400, 2);
-    ok(lodac(&[
-        "world-model",
-        "train",
-        "--dataset",
-        &data,
-        "--preset",
-        "debug",
-        "--run-dir",
-        &wm,
-    ]));
+    common::train_debug_world_model(&data, &wm);
 
     // Open-loop errors beside the two baselines.
     let out = ok(lodac(&[

@@ -40,6 +40,20 @@ pub fn fails_with(args: &[&str], words: &[&str]) -> String {
     err
 }
 
+/// `lodac world-model train --preset debug` on `data` into `run`.
+pub fn train_debug_world_model(data: &str, run: &str) {
+    ok(lodac(&[
+        "world-model",
+        "train",
+        "--dataset",
+        data,
+        "--preset",
+        "debug",
+        "--run-dir",
+        run,
+    ]));
+}
+
 /// `lodac dataset make` of `transitions` random-policy point_mass_risky transitions into `out`, with
 /// `reference_episodes` episodes per reference return.
 pub fn make_random_dataset(out: &std::path::Path, transitions: u32, reference_episodes: u32) {
