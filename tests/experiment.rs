@@ -253,6 +253,21 @@ fn a_stage_task_needs_its_prerequisites_and_slurm_scripts_run_the_stages() {
     stage("0", &["dataset stage is not finished"]);
     stage("9", &["has 4 agent stage(s)"]);
 
+    // A stage folder whose lock another process holds shows its cells as running.
+    let dataset = planned_dir(tmp.path(), "mixed", 0, "dataset");
+    std::fs::create_dir_all(&dataset).expect("mkdir");
+    let lock = std::fs::File::create(dataset.join(".lock")).expect("lock file");
+    lock.lock().expect("lock");
+    std::fs::write(dataset.join(".lock"), "4242\n").expect("pid");
+    let status = stdout(&ok(lodac(&["experiment", "status", file_arg])));
+    assert!(
+        status.contains("1 running") && status.contains("running dataset"),
+        "{status}"
+    );
+    drop(lock);
+    let status = stdout(&ok(lodac(&["experiment", "status", file_arg])));
+    assert!(status.contains("0 running"), "{status}");
+
     let out = ok(lodac(&[
         "experiment",
         "submit",
