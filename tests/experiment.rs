@@ -67,44 +67,40 @@ fn planned_dir(dir: &Path, dataset: &str, seed: u32, stage: &str) -> std::path::
 fn bad_grid_files_are_errors_that_name_the_key() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let file = grid_file(tmp.path(), "bogus = 1");
-    let out = lodac(&["experiment", "status", file.to_str().expect("utf-8")]);
-    assert!(!out.status.success());
-    assert!(stderr(&out).contains("bogus"), "{}", stderr(&out));
+    common::fails_with(
+        &["experiment", "status", file.to_str().expect("utf-8")],
+        &["bogus"],
+    );
 
-    let write = |text: &str| {
+    let status_fails = |text: &str, words: &[&str]| {
         let f = tmp.path().join("bad.toml");
         std::fs::write(&f, text).expect("write");
-        let out = lodac(&["experiment", "status", f.to_str().expect("utf-8")]);
-        assert!(!out.status.success(), "accepted:\n{text}");
-        stderr(&out)
+        common::fails_with(&["experiment", "status", f.to_str().expect("utf-8")], words);
     };
     let base = std::fs::read_to_string(&file)
         .expect("read")
         .replace("bogus = 1", "");
-    let err = write(&base.replace(r#"algos = ["lodac"]"#, r#"algos = ["lodac", "nosuch"]"#));
-    assert!(
-        err.contains("experiment.algos") && err.contains("nosuch") && err.contains("lompo"),
-        "{err}"
+    status_fails(
+        &base.replace(r#"algos = ["lodac"]"#, r#"algos = ["lodac", "nosuch"]"#),
+        &["experiment.algos", "nosuch", "lompo"],
     );
-    let err = write(&base.replace("seeds = [0, 1]", "seeds = [0, 0]"));
-    assert!(
-        err.contains("experiment.seeds") && err.contains("twice"),
-        "{err}"
+    status_fails(
+        &base.replace("seeds = [0, 1]", "seeds = [0, 0]"),
+        &["experiment.seeds", "twice"],
     );
-    let err = write(&base.replace("seeds = [0, 1]", "seeds = []"));
-    assert!(
-        err.contains("experiment.seeds") && err.contains("empty"),
-        "{err}"
+    status_fails(
+        &base.replace("seeds = [0, 1]", "seeds = []"),
+        &["experiment.seeds", "empty"],
     );
-    let err = write(&base.replace(r#"rewards = ["deterministic"]"#, r#"rewards = ["noisy"]"#));
-    assert!(
-        err.contains("experiment.rewards") && err.contains("noisy"),
-        "{err}"
+    status_fails(
+        &base.replace(r#"rewards = ["deterministic"]"#, r#"rewards = ["noisy"]"#),
+        &["experiment.rewards", "noisy"],
     );
-    let err = write(&base.replace("task = \"point_mass_risky\"", "task = \"nosuch\""));
-    assert!(err.contains("nosuch"), "{err}");
-    let err = write(&format!("{base}\n[slurm]\nqueue = \"x\"\n"));
-    assert!(err.contains("queue"), "{err}");
+    status_fails(
+        &base.replace("task = \"point_mass_risky\"", "task = \"nosuch\""),
+        &["nosuch"],
+    );
+    status_fails(&format!("{base}\n[slurm]\nqueue = \"x\"\n"), &["queue"]);
     // Nothing was made.
     assert!(!tmp.path().join("runs").exists());
 }
@@ -351,22 +347,42 @@ fn a_given_dataset_folder_is_addressed_as_pipeline_dataset_dir_addresses_it() {
         "{status}"
     );
 
-    // Errors name the key: a cell that is not in the grid, a dataset of the other reward.
-    let bad = |dirs: &str| {
+    // Errors name the key: a cell that is not in the grid, a folder with no dataset, a dataset of
+    // the other reward.
+    let bad = |dirs: &str, words: &[&str]| {
         let f = grid_file(tmp.path(), &format!("[experiment.dataset_dirs]\n{dirs}\n"));
-        let out = lodac(&["experiment", "status", f.to_str().expect("utf-8")]);
-        assert!(!out.status.success(), "accepted {dirs}");
-        stderr(&out)
+        common::fails_with(&["experiment", "status", f.to_str().expect("utf-8")], words);
     };
-    let err = bad(&format!("\"stochastic/random/seed0\" = \"{data_arg}\""));
-    assert!(
-        err.contains("stochastic/random/seed0") && err.contains("not a reward/dataset/seedN"),
-        "{err}"
+    bad(
+        &format!("\"stochastic/random/seed0\" = \"{data_arg}\""),
+        &["stochastic/random/seed0", "not a reward/dataset/seedN"],
     );
     let missing = tmp.path().join("nothing");
-    let err = bad(&format!(
-        "\"deterministic/random/seed1\" = \"{}\"",
-        missing.display()
-    ));
-    assert!(err.contains("no manifest.json"), "{err}");
+    bad(
+        &format!("\"deterministic/random/seed1\" = \"{}\"", missing.display()),
+        &["no manifest.json"],
+    );
+    let stochastic = tmp.path().join("stochastic-data");
+    ok(lodac(&[
+        "dataset",
+        "make",
+        "--task",
+        "point_mass_risky",
+        "--policy",
+        "random",
+        "--transitions",
+        "200",
+        "--reference-episodes",
+        "2",
+        "--stochastic",
+        "--out",
+        stochastic.to_str().expect("utf-8"),
+    ]));
+    bad(
+        &format!(
+            "\"deterministic/random/seed1\" = \"{}\"",
+            stochastic.display()
+        ),
+        &["a dataset with the stochastic reward, for a deterministic cell"],
+    );
 }

@@ -53,7 +53,6 @@ fn model_tensors(path: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
         .collect()
 }
 
-/// `lodac dataset make` of `transitions` random-policy point_mass_risky transitions into `out`.
 #[test]
 fn trains_checkpoints_and_resumes_exactly() {
     let tmp = tempfile::tempdir().expect("tempdir");
@@ -62,16 +61,7 @@ fn trains_checkpoints_and_resumes_exactly() {
     let data = data.to_str().expect("utf8");
     let whole = tmp.path().join("whole");
     let whole_s = whole.to_str().expect("utf8");
-    ok(lodac(&[
-        "world-model",
-        "train",
-        "--dataset",
-        data,
-        "--preset",
-        "debug",
-        "--run-dir",
-        whole_s,
-    ]));
+    common::train_debug_world_model(data, whole_s);
     for file in [
         "config.toml",
         "metrics.csv",

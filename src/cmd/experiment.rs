@@ -20,7 +20,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::cli::ConfigArgs;
 use crate::cmd::agent::Algo;
-use crate::cmd::pipeline::{BehaviourSource, PipelineArgs, PipelineDataset, Plan, in_parallel};
+use crate::cmd::pipeline::{
+    BehaviourSource, PipelineArgs, PipelineDataset, Plan, StageRecord, in_parallel,
+};
 use lodac_eval::grid::{self, CellResult, PaperNumbers};
 
 /// `lodac experiment` subcommands.
@@ -261,14 +263,15 @@ impl Cell {
         StageKind::ALL.into_iter().find(|&k| !self.stage_done(k))
     }
 
-    fn run_stage(&self, kind: StageKind) -> anyhow::Result<()> {
+    /// Run the stage of `kind`; its record (`None`: the cell has no such stage).
+    fn run_stage(&self, kind: StageKind) -> anyhow::Result<Option<StageRecord>> {
         let p = &self.plan;
         match kind {
-            StageKind::Behaviour => p.run_behaviour().map(drop),
-            StageKind::Dataset => p.run_dataset().map(drop),
-            StageKind::WorldModel => p.run_world_model().map(drop),
-            StageKind::Agent => p.run_agent(0).map(drop),
-            StageKind::Eval => p.run_eval(0).map(drop),
+            StageKind::Behaviour => p.run_behaviour(),
+            StageKind::Dataset => p.run_dataset().map(Some),
+            StageKind::WorldModel => p.run_world_model().map(Some),
+            StageKind::Agent => p.run_agent(0).map(Some),
+            StageKind::Eval => p.run_eval(0).map(|(record, _)| Some(record)),
         }
     }
 }
@@ -541,8 +544,10 @@ impl Experiment {
         if cell.stage_done(kind) {
             return Ok(());
         }
-        let started = Instant::now();
-        cell.run_stage(kind)?;
+        // A stage another process finished while this one waited is not a measured time.
+        let Some(record) = cell.run_stage(kind)?.filter(|r| !r.reused) else {
+            return Ok(());
+        };
         if let Some(dir) = cell.stage_dir(kind) {
             let name = dir
                 .file_name()
@@ -550,7 +555,7 @@ impl Experiment {
                 .unwrap_or_default();
             let timing = Timing {
                 kind: kind.name().into(),
-                secs: started.elapsed().as_secs_f64(),
+                secs: record.secs,
             };
             let file = self
                 .dir
@@ -848,6 +853,9 @@ fn run_all(exp: &Experiment) -> anyhow::Result<()> {
             .collect();
         let Some(lead) = group.first() else { continue };
         let mut prepared = Ok(());
+        if let Ok(mut r) = running.lock() {
+            r.extend(group.iter().map(|c| c.id()));
+        }
         for kind in [
             StageKind::Behaviour,
             StageKind::Dataset,
@@ -859,9 +867,6 @@ fn run_all(exp: &Experiment) -> anyhow::Result<()> {
             if let Some(e) = failed_stages.get(&dir) {
                 prepared = Err(anyhow::anyhow!("{e}"));
                 break;
-            }
-            if let Ok(mut r) = running.lock() {
-                r.extend(group.iter().map(|c| c.id()));
             }
             if let Err(e) = exp.run_timed(lead, kind) {
                 let e = e.context(format!("{} stage", kind.name()));

@@ -197,10 +197,8 @@ pub enum BehaviourSource {
 pub struct Plan {
     /// The task.
     pub task: String,
-    /// The configuration layers as given.
+    /// The configuration layers as given (without the task).
     pub user_layers: ConfigArgs,
-    /// The same with `env.task` set.
-    pub layers: ConfigArgs,
     /// The resolved configuration.
     pub config: LodacConfig,
     /// The behaviour policy.
@@ -223,11 +221,11 @@ pub struct Plan {
 
 /// Address every stage of `args` (see [`Plan`]).
 pub fn plan(args: &PipelineArgs) -> anyhow::Result<Plan> {
-    let mut layers = args.config.clone();
-    layers.set.push(format!("env.task={}", args.task));
-    let config: LodacConfig = resolve_args(&layers)?.value;
-    // An unknown task is named before anything else happens.
+    // An unknown `--task` is named as typed, before the configuration (which would name the
+    // `env.task` layer added here) and anything else.
     lodac_envs::task_info(&args.task)?;
+    let layers = with_task(&args.config, &args.task);
+    let config: LodacConfig = resolve_args(&layers)?.value;
     let root = PathBuf::from(&config.run.runs_dir).join("pipeline");
     let p = &config.pipeline;
     let seed = config.run.seed;
@@ -344,7 +342,6 @@ pub fn plan(args: &PipelineArgs) -> anyhow::Result<Plan> {
     Ok(Plan {
         task: args.task.clone(),
         user_layers: args.config.clone(),
-        layers,
         config,
         behaviour,
         dataset,
@@ -355,6 +352,13 @@ pub fn plan(args: &PipelineArgs) -> anyhow::Result<Plan> {
         world_model,
         agents,
     })
+}
+
+/// `layers` with `env.task` set to `task` (last, so it wins).
+fn with_task(layers: &ConfigArgs, task: &str) -> ConfigArgs {
+    let mut layers = layers.clone();
+    layers.set.push(format!("env.task={task}"));
+    layers
 }
 
 /// How often a pipeline waiting for another process's stage looks again.
@@ -557,7 +561,7 @@ impl Plan {
                     dataset: self.dataset.dir.clone(),
                     stop_after: None,
                     run: run_args(&wm.dir),
-                    config: self.layers.clone(),
+                    config: with_task(&self.user_layers, &self.task),
                 })?;
                 mark_done(&wm.dir, &wm.key)
             },
@@ -578,7 +582,7 @@ impl Plan {
                     world_model: self.world_model.dir.clone(),
                     dataset: Some(self.dataset.dir.clone()),
                     run: run_args(&agent.dir),
-                    config: self.layers.clone(),
+                    config: with_task(&self.user_layers, &self.task),
                 })?;
                 mark_done(&agent.dir, &agent.key)
             },

@@ -87,22 +87,17 @@ fn setup_slurm() -> anyhow::Result<()> {
         return Ok(());
     }
     let packages = ["slurmctld", "slurmd", "slurm-client", "munge"];
-    let install = || {
-        Command::new("apt-get")
-            .args(["install", "-y", "--no-install-recommends"])
-            .args(packages)
-            .env("DEBIAN_FRONTEND", "noninteractive")
-            .status()
-    };
-    match install() {
+    let mut install = Command::new("apt-get");
+    install
+        .args(["install", "-y", "--no-install-recommends"])
+        .args(packages)
+        .env("DEBIAN_FRONTEND", "noninteractive");
+    match install.status() {
         Ok(s) if s.success() => {}
         // A machine whose package lists are stale or empty: refresh them once.
         Ok(_) => {
             run(Command::new("apt-get").arg("update"))?;
-            run(Command::new("apt-get")
-                .args(["install", "-y", "--no-install-recommends"])
-                .args(packages)
-                .env("DEBIAN_FRONTEND", "noninteractive"))?;
+            run(&mut install)?;
         }
         Err(e) => bail!(
             "setup-slurm needs Debian's apt-get (as root) to install {}: {e}",

@@ -247,6 +247,19 @@ fn panel_areas<'b>(
     root.split_evenly((count.div_ceil(columns), columns))
 }
 
+/// `(min, max)` of `values` for a panel's axis: `(0, 1)` when there are none, one unit wide when they
+/// are all equal.
+fn value_range(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+        (a.min(x), b.max(x))
+    });
+    match (lo.is_finite(), hi > lo) {
+        (false, _) => (0.0, 1.0),
+        (true, false) => (lo, lo + 1.0),
+        (true, true) => (lo, hi),
+    }
+}
+
 /// Tick labels with as many decimals as a span of `span` needs.
 fn tick_label(x: f64, span: f64) -> String {
     match span {
@@ -282,17 +295,7 @@ pub fn intervals_png(
     let size = grid_size(panels.len(), columns, (420, 300));
     render_png(path, size, |root| {
         for (area, panel) in panel_areas(root, panels.len(), columns).iter().zip(panels) {
-            let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-            for (_, (e, l, u)) in &panel.rows {
-                lo = lo.min(*l).min(*e);
-                hi = hi.max(*u).max(*e);
-            }
-            if !lo.is_finite() {
-                (lo, hi) = (0.0, 1.0);
-            }
-            if hi <= lo {
-                hi = lo + 1.0;
-            }
+            let (lo, hi) = value_range(panel.rows.iter().flat_map(|(_, (e, l, u))| [*e, *l, *u]));
             let pad = 0.08 * (hi - lo);
             let n = panel.rows.len().max(1);
             let mut chart = ChartBuilder::on(area)
@@ -362,16 +365,7 @@ pub fn histograms_png(
     let bins = bins.max(1);
     render_png(path, size, |root| {
         for (area, panel) in panel_areas(root, panels.len(), columns).iter().zip(panels) {
-            let values = panel.rows.iter().flat_map(|(_, v)| v.iter().copied());
-            let (mut lo, mut hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
-                (a.min(x), b.max(x))
-            });
-            if !lo.is_finite() {
-                (lo, hi) = (0.0, 1.0);
-            }
-            if hi <= lo {
-                hi = lo + 1.0;
-            }
+            let (lo, hi) = value_range(panel.rows.iter().flat_map(|(_, v)| v.iter().copied()));
             let width = (hi - lo) / bins as f64;
             // Fractions of each row's values per bin, so rows with different counts compare.
             let fractions: Vec<Vec<f64>> = panel
