@@ -363,21 +363,7 @@ fn a_given_dataset_folder_is_addressed_as_pipeline_dataset_dir_addresses_it() {
         &["no manifest.json"],
     );
     let stochastic = tmp.path().join("stochastic-data");
-    ok(lodac(&[
-        "dataset",
-        "make",
-        "--task",
-        "point_mass_risky",
-        "--policy",
-        "random",
-        "--transitions",
-        "200",
-        "--reference-episodes",
-        "2",
-        "--stochastic",
-        "--out",
-        stochastic.to_str().expect("utf-8"),
-    ]));
+    common::make_random_dataset_with(&stochastic, 200, 2, &["--stochastic"]);
     bad(
         &format!(
             "\"deterministic/random/seed1\" = \"{}\"",

@@ -57,7 +57,19 @@ pub fn train_debug_world_model(data: &str, run: &str) {
 /// `lodac dataset make` of `transitions` random-policy point_mass_risky transitions into `out`, with
 /// `reference_episodes` episodes per reference return.
 pub fn make_random_dataset(out: &std::path::Path, transitions: u32, reference_episodes: u32) {
-    ok(lodac(&[
+    make_random_dataset_with(out, transitions, reference_episodes, &[]);
+}
+
+/// [`make_random_dataset`] with more `dataset make` arguments (e.g. `--stochastic`).
+pub fn make_random_dataset_with(
+    out: &std::path::Path,
+    transitions: u32,
+    reference_episodes: u32,
+    extra: &[&str],
+) {
+    let (transitions, reference_episodes) =
+        (transitions.to_string(), reference_episodes.to_string());
+    let mut args = vec![
         "dataset",
         "make",
         "--task",
@@ -65,10 +77,12 @@ pub fn make_random_dataset(out: &std::path::Path, transitions: u32, reference_ep
         "--policy",
         "random",
         "--transitions",
-        &transitions.to_string(),
+        &transitions,
         "--reference-episodes",
-        &reference_episodes.to_string(),
+        &reference_episodes,
         "--out",
         out.to_str().expect("utf8"),
-    ]));
+    ];
+    args.extend(extra);
+    ok(lodac(&args));
 }
