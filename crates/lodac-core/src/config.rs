@@ -335,7 +335,6 @@ impl ConfigSchema {
     }
 }
 
-/// Sections are always tables in a table built from defaults; nothing to do if a layer broke that.
 /// A table given for a compound key (a tagged enum such as `lodac.risk`) updates the fields of the value
 /// it replaces, so that `--set lodac.risk.alpha=0.5` keeps its `kind`; a table that names another `kind`
 /// (the variant tag) replaces the value whole, since the old variant's fields need not exist in the new.
@@ -352,6 +351,7 @@ fn merge_compound(old: Option<&Value>, new: Value) -> Value {
     }
 }
 
+/// Sections are always tables in a table built from defaults; nothing to do if a layer broke that.
 fn unreachable_section(key: &str) {
     debug_assert!(false, "section {key} is not a table");
 }

@@ -227,13 +227,15 @@ pub fn held_by(root: &Path) -> Option<u32> {
     let file = OpenOptions::new().read(true).open(&path).ok()?;
     match file.try_lock_shared() {
         Ok(()) => None,
-        Err(_) => Some(
-            fs::read_to_string(&path)
-                .ok()
-                .and_then(|t| t.trim().parse().ok())
-                .unwrap_or(0),
-        ),
+        Err(_) => Some(lock_pid(&path).unwrap_or(0)),
     }
+}
+
+/// The process id a lock holder wrote into its lock file.
+fn lock_pid(path: &Path) -> Option<u32> {
+    fs::read_to_string(path)
+        .ok()
+        .and_then(|t| t.trim().parse().ok())
 }
 
 fn lock(root: &Path) -> Result<File, RunDirError> {
@@ -247,10 +249,7 @@ fn lock(root: &Path) -> Result<File, RunDirError> {
     match file.try_lock() {
         Ok(()) => {}
         Err(fs::TryLockError::WouldBlock) => {
-            let pid = fs::read_to_string(&path)
-                .ok()
-                .and_then(|t| t.trim().parse().ok());
-            return Err(RunDirError::Locked(root.to_path_buf(), pid));
+            return Err(RunDirError::Locked(root.to_path_buf(), lock_pid(&path)));
         }
         Err(fs::TryLockError::Error(error)) => return Err(RunDirError::Io { path, error }),
     }
