@@ -7,8 +7,8 @@ use std::path::PathBuf;
 use std::sync::Mutex;
 
 use lodac_algos::lodac::{
-    CqlPushUp, FractionKind, Fractions, LodacConfig, LodacLearner, actor_objective, lagrange_loss,
-    quantile_fractions, risk_weights,
+    CqlPushUp, FractionKind, Fractions, LodacConfig, LodacLearner, actor_objective, cql_gap,
+    lagrange_loss, quantile_fractions, risk_weights,
 };
 use lodac_algos::{LatentAgent, Metric, ReplayBuffer};
 use lodac_core::SeedTree;
@@ -242,11 +242,44 @@ fn mean_q_at(agent: &LodacLearner, z: [f32; 2], actions: &[f32]) -> f32 {
 }
 
 #[test]
+fn cql_gap_does_not_move_when_every_value_moves_by_a_constant() {
+    // The penalty must rank actions, not set the level of Z: with a push-up over only some rows (the
+    // B_latent half), a gap that moved with the level pushed every value down without bound (the
+    // session-7 walker runs fell to Q = -315 that way).
+    let device = default_device();
+    let (k, b, l, n) = (2, 6, 4, 3);
+    let values = |len: usize, offset: f32| -> Vec<f32> {
+        (0..len)
+            .map(|i| (i as f32 * 0.37).sin() * 2.0 + offset)
+            .collect()
+    };
+    let log_density = Tensor::<2>::from_data(TensorData::new(values(b * l, 0.0), [b, l]), &device);
+    for rows in [b, 2] {
+        let gap_at = |shift: f32| -> f32 {
+            let q_cql = Tensor::<3>::from_data(
+                TensorData::new(values(k * b * l, shift), [k, b, l]),
+                &device,
+            );
+            let q_up = Tensor::<3>::from_data(
+                TensorData::new(values(k * rows * n, shift + 1.0), [k, rows, n]),
+                &device,
+            );
+            HostTensor::from_tensor(cql_gap(q_cql, log_density.clone(), q_up)).data[0]
+        };
+        let (base, shifted) = (gap_at(0.0), gap_at(-300.0));
+        assert!(
+            (base - shifted).abs() < 1e-3,
+            "push-up over {rows} of {b} rows: gap {base} at the base level, {shifted} 300 lower"
+        );
+    }
+}
+
+#[test]
 fn cql_push_up_real_is_conservative_on_synthetic_states_and_batch_is_not() {
     // B_latent at state 0, B_synthetic at state 1 (a state only the model visits), the same actions
     // in [-0.2, 0.2] and reward 1 in both. With push-up on every row (eq. 8 as written) the synthetic
     // rows count as data, so both states end up alike; with push-up on the real rows only (COMBO),
-    // state 1 is only ever pushed down.
+    // state 1 is only pushed down and state 0 pushed up on balance.
     let make = |state: [f32; 2], seed: u64| {
         let mut rng = SeedTree::new(seed).child("data").rng();
         let mut b = ReplayBuffer::new(2, 1, 1024);
@@ -289,10 +322,17 @@ fn cql_push_up_real_is_conservative_on_synthetic_states_and_batch_is_not() {
         real_synth < real_real - 0.5,
         "push-up real: Q at the synthetic state {real_synth} not below the real one {real_real} - 0.5"
     );
-    // At the real state it is plain CQL: the data actions keep about their true value 1.
+    // The penalty moves no level on balance: what it takes from the synthetic state it gives to the
+    // real one (COMBO's regulariser overestimates on the data, ANCHORS.md section 5), so the mean of
+    // the two stays near the true value 1 while they are pushed apart.
     assert!(
-        (real_real - 1.0).abs() < 0.5,
-        "push-up real: Q at the real state {real_real} is not near its value 1"
+        real_real > 1.0,
+        "push-up real: Q at the real state {real_real} was pushed below its value 1"
+    );
+    let level = 0.5 * (real_real + real_synth);
+    assert!(
+        (level - 1.0).abs() < 1.0,
+        "push-up real: the mean of Q at both states {level} moved away from the true value 1"
     );
 }
 

@@ -31,9 +31,9 @@ pub enum CqlPushUp {
     Batch,
     /// Only the `B_latent` rows (the first `batch_real`): COMBO's regulariser (push down on model
     /// states, up on dataset state-actions; ANCHORS.md section 5), which also makes the critic
-    /// conservative on states the world model invents. The push-up is summed over those rows and
-    /// divided by the whole batch, so a `B_latent` row gets plain CQL and a `B_synthetic` row only
-    /// the push-down ([`super::cql_gap`]).
+    /// conservative on states the world model invents. The push-up is the mean over those rows and the
+    /// push-down the mean over all rows, so the penalty ranks `B_latent` pairs above everything the
+    /// policy and the model propose without moving the level of `Z` ([`super::cql_gap`]).
     Real,
 }
 

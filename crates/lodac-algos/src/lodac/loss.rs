@@ -54,8 +54,15 @@ pub fn quantile_huber_loss(
 /// ANCHORS.md 3.4; the paper's App. C estimator):
 ///
 /// ```text
-/// gap_k = (1/B) sum_b LSE_l ( q_cql_{k,b,l} - log_density_{b,l} ) - (1/(B N)) sum_{b,i} q_data_{k,b,i}
+/// gap_k = (1/B) sum_b LSE_l ( q_cql_{k,b,l} - log_density_{b,l} ) - (1/(B' N)) sum_{b,i} q_data_{k,b,i}
 /// ```
+///
+/// Both terms are means, over their own rows, so the gap does not move when every value moves by
+/// the same constant: the penalty only ranks actions and states, and leaves the level of `Z` to the
+/// TD loss. (LOMPO's COMBO-style term is written the same way, `1/|B| sum_B LSE - 1/|B_real|
+/// sum_{B_real} Q`, ANCHORS.md 1.4. Dividing the push-up by `B N` instead, as lodac did before,
+/// leaves a net push-down of `1 - B'/B` on the level of every value: on walker_walk it drove `Z`
+/// down by about 0.05 per update, to -315 after 6000 updates, against returns near +20.)
 ///
 /// `q_cql` holds `Z_k(z_b, a_l; tau_hat_{b,m})` for the `L` CQL actions of row `b` at the one fraction
 /// column `m`; `log_density` is each action's proposal log-density (`|A| ln 0.5` for uniform actions,
@@ -65,23 +72,14 @@ pub fn quantile_huber_loss(
 ///
 /// # Shapes
 /// - `q_cql`: `[K, B, L]`; `log_density`: `[B, L]`; `q_data`: `[K, B', N]` (the data action, all
-///   fractions, at the `B' <= B` push-up rows: all `B`, or the first `batch_real` of them; the
-///   push-up is their sum over `B N`, so with `B' = B` it is the mean)
+///   fractions, at the `B' <= B` push-up rows: all `B`, or the first `batch_real` of them)
 /// - returns: `[K]`
 pub fn cql_gap(q_cql: Tensor<3>, log_density: Tensor<2>, q_data: Tensor<3>) -> Tensor<1> {
     let [k, b, l] = q_cql.dims();
     let [_, b_up, n] = q_data.dims();
     let lse = logsumexp(q_cql - log_density.reshape([1, b, l]), 2); // [K, B, 1]
     let push_down = lse.reshape([k, b]).mean_dim(1).reshape([k]);
-    // A sum over the push-up rows divided by all `B` rows: each push-up row then carries the weight of
-    // its own log-sum-exp (plain CQL there), and the other rows are only pushed down. (Dividing by
-    // `B'` instead would weigh the push-up twice as much as the push-down on the B_latent half, and
-    // inflate Q there without bound but for the TD loss.)
-    let push_up = q_data
-        .reshape([k, b_up * n])
-        .sum_dim(1)
-        .reshape([k])
-        .div_scalar((b * n) as f32);
+    let push_up = q_data.reshape([k, b_up * n]).mean_dim(1).reshape([k]);
     push_down - push_up
 }
 

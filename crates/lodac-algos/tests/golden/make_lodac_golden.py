@@ -117,11 +117,11 @@ out["cql"] = {
     "penalty": arr(penalty),
     "lagrange_loss": float(lagrange),
     "lagrange_grad": float(-alpha_prime * excess),
-    # cql_push_up = "real": the push-up over the first 2 (B_latent) rows only, summed and divided by all
-    # B * N; the log-sum-exp over all 3 rows (no new random draws, so the values above do not move).
+    # cql_push_up = "real": the push-up is the mean over the first 2 (B_latent) rows only, the
+    # log-sum-exp the mean over all 3 rows (no new random draws, so the values above do not move).
     "real_rows": 2,
     "gap_real": arr(logsumexp(q_cql.astype(np.float64) - log_density.astype(np.float64)[None], axis=-1).mean(axis=1)
-                    - q_data.astype(np.float64)[:, :2, :].sum(axis=(1, 2)) / (B * N)),
+                    - q_data.astype(np.float64)[:, :2, :].mean(axis=(1, 2))),
 }
 
 # TD target.
