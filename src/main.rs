@@ -1,5 +1,7 @@
 //! The `lodac` command line: parse, resolve, dispatch. No algorithm logic lives here.
 
+#[macro_use]
+mod output;
 mod cli;
 mod cmd;
 mod config;

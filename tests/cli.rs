@@ -311,3 +311,26 @@ fn dataset_make_is_valid_reproducible_and_calibrated() {
     ]);
     assert!(!out.status.success());
 }
+
+#[test]
+fn a_closed_stdout_ends_the_command_quietly_with_status_141() {
+    // `lodac env list | head -0`: the reader is gone before the first write. The pipe's read end is
+    // dropped before the child starts, so every write gets EPIPE (no race with the reader).
+    let (reader, writer) = std::io::pipe().expect("pipe");
+    drop(reader);
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_lodac"))
+        .args(["env", "list"])
+        .stdout(writer)
+        .stderr(std::process::Stdio::piped())
+        .output()
+        .expect("run lodac");
+    let err = stderr(&out);
+    assert_eq!(
+        out.status.code(),
+        Some(141),
+        "status {:?}: {err}",
+        out.status
+    );
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(err.is_empty(), "a broken pipe printed: {err}");
+}

@@ -342,7 +342,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<PathBuf> {
     sink.progress.finish();
     sink.metrics.flush()?;
     run_dir.write_seeds(&SeedTree::new(config.run.seed))?;
-    println!(
+    outln!(
         "{}: {} updates in {:.0} s; B_latent {} / B_synthetic {} transitions; last evaluation return {}; \
          run {}",
         args.algo.name(),

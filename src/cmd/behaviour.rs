@@ -129,7 +129,7 @@ pub fn train_command(mut args: TrainArgs) -> anyhow::Result<()> {
     run_dir.write_seeds(&seeds)?;
     let summary = result.with_context(|| format!("behaviour training in {}", dir.display()))?;
     let last = summary.index.policies.last();
-    println!(
+    outln!(
         "{}: {} steps ({} this run, {:.0} s), {} updates, {} episodes; final eval return {}; run directory {}",
         args.task,
         summary.steps,

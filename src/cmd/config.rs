@@ -8,8 +8,8 @@ use crate::config::{docs_markdown, resolve_args};
 /// Run a `config` subcommand.
 pub fn run(command: ConfigCommand) -> anyhow::Result<()> {
     match command {
-        ConfigCommand::Show(args) => print!("{}", resolve_args(&args)?.to_toml()),
-        ConfigCommand::Explain(args) => print!("{}", resolve_args(&args)?.explain()),
+        ConfigCommand::Show(args) => out!("{}", resolve_args(&args)?.to_toml()),
+        ConfigCommand::Explain(args) => out!("{}", resolve_args(&args)?.explain()),
         ConfigCommand::Docs { out, check } => {
             let text = docs_markdown();
             if check {
@@ -21,14 +21,14 @@ pub fn run(command: ConfigCommand) -> anyhow::Result<()> {
                         out.display()
                     );
                 }
-                println!("{} is up to date", out.display());
+                outln!("{} is up to date", out.display());
             } else {
                 if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
                     std::fs::create_dir_all(parent)
                         .with_context(|| format!("creating {}", parent.display()))?;
                 }
                 lodac_core::fs::atomic_write(&out, text)?;
-                println!("wrote {}", out.display());
+                outln!("wrote {}", out.display());
             }
         }
     }

@@ -113,21 +113,21 @@ pub fn run(command: DatasetCommand) -> anyhow::Result<()> {
         } => {
             let dataset = Dataset::load(&dir)?;
             let summary = inspect(&dataset, bins, r_bar)?;
-            print!("{}", describe(&dir, &summary));
+            out!("{}", describe(&dir, &summary));
             // Inspecting old data is fine; training on it is refused (`load_dataset`).
             if let Some(manifest) = dataset.manifest()
                 && let Err(e) = crate::datasets::check_task_revision(manifest, &dir)
             {
-                println!("  warning: {e:#}");
+                outln!("  warning: {e:#}");
             }
             let out = out.unwrap_or_else(|| sibling(&dir, "inspect"));
             std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
             draw(&dataset, &summary, &out)?;
-            println!("plots: {}", out.display());
+            outln!("plots: {}", out.display());
         }
         DatasetCommand::Validate { dir } => {
             let v = validate(&dir)?;
-            println!(
+            outln!(
                 "{}: ok ({} episodes, {} transitions, manifest {}, {} other entries ignored)",
                 dir.display(),
                 v.episodes,
@@ -162,7 +162,7 @@ fn make(args: MakeArgs) -> anyhow::Result<()> {
     let m = &summary.manifest;
     let r = m.reference_returns;
     let show = |v: Option<f64>| v.map_or("n/a".to_string(), |r| format!("{r:.3}"));
-    println!(
+    outln!(
         "{}: {} {}, {} episodes, {} transitions in {:.1} s ({:.1} s collecting); return mean {:.3}, CVaR_0.7 {:.3}; reference returns: random {}, expert {}",
         summary.dir.display(),
         m.task,

@@ -102,10 +102,10 @@ pub fn run(command: EnvCommand) -> anyhow::Result<()> {
                 } else {
                     "  [not in this build]"
                 };
-                println!("{:<18} {}{note}", task.name, task.description);
+                outln!("{:<18} {}{note}", task.name, task.description);
             }
         }
-        EnvCommand::Info { task } => print!("{}", lodac_envs::info(&task)?),
+        EnvCommand::Info { task } => out!("{}", lodac_envs::info(&task)?),
         EnvCommand::Render(args) => render(args)?,
         EnvCommand::Replay(args) => replay(args)?,
     }
@@ -123,7 +123,7 @@ fn render(args: RenderArgs) -> anyhow::Result<()> {
     let written = write_frames(&frames, &args.out)
         .with_context(|| format!("writing frames to {}", args.out.display()))?;
     let total: f32 = frames.rewards.iter().sum();
-    println!(
+    outln!(
         "{task}: {} steps, return {total:.3}; wrote {} frames and {}",
         frames.rewards.len(),
         written.frames.len(),
@@ -322,7 +322,7 @@ fn replay(args: ReplayArgs) -> anyhow::Result<()> {
         .finish()
         .with_context(|| format!("finishing {}", args.out.display()))?;
     let total: f32 = rewards.iter().sum();
-    println!(
+    outln!(
         "{task}: replayed {} agent steps (return {total:.4}), {} frames; wrote {}",
         rewards.len(),
         pixel_steps.len(),

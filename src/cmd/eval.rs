@@ -296,8 +296,8 @@ fn point_mass_paths(path: &Path, episodes: &[EvalEpisode]) -> anyhow::Result<()>
 }
 
 fn print_report(report: &EvalReport, run: &Path) {
-    println!("{} on {} ({}):", report.algo, report.task, run.display());
-    println!(
+    outln!("{} on {} ({}):", report.algo, report.task, run.display());
+    outln!(
         "  {:<14} {:>9} {:>10} {:>9} {:>9} {:>12} {:>14} {:>11}",
         "reward",
         "episodes",
@@ -310,7 +310,7 @@ fn print_report(report: &EvalReport, run: &Path) {
     );
     for r in &report.results {
         let s = &r.summary;
-        println!(
+        outln!(
             "  {:<14} {:>9} {:>10.2} {:>9.2} {:>9.2} {:>12} {:>14} {:>11}",
             r.reward,
             s.episodes,
@@ -322,7 +322,7 @@ fn print_report(report: &EvalReport, run: &Path) {
             cell(r.mean_risk_steps(&report.task))
         );
     }
-    println!("  report {}", run.join("eval/report.json").display());
+    outln!("  report {}", run.join("eval/report.json").display());
 }
 
 #[cfg(test)]

@@ -749,10 +749,10 @@ pub fn run(command: ExperimentCommand) -> anyhow::Result<()> {
         ExperimentCommand::Run(args) => run_command(&args),
         ExperimentCommand::Status(args) => {
             let exp = Experiment::load(&args.file)?;
-            print!("{}", exp.status_table(&HashSet::new()));
+            out!("{}", exp.status_table(&HashSet::new()));
             for cell in &exp.cells {
                 if let Some(e) = exp.failure(cell) {
-                    println!("failed {}: {e}", cell.id());
+                    outln!("failed {}: {e}", cell.id());
                 }
             }
             Ok(())
@@ -838,7 +838,7 @@ fn run_all(exp: &Experiment) -> anyhow::Result<()> {
     let running: Mutex<HashSet<String>> = Mutex::new(HashSet::new());
     let print_status = || {
         let running = running.lock().map(|r| r.clone()).unwrap_or_default();
-        println!("\n{}", exp.status_table(&running));
+        outln!("\n{}", exp.status_table(&running));
     };
     print_status();
     // Stages that failed in this invocation are not retried by the next cell that needs them.
@@ -909,7 +909,7 @@ fn run_all(exp: &Experiment) -> anyhow::Result<()> {
         });
         drop(outcomes);
     }
-    println!(
+    outln!(
         "\nexperiment {} finished this run in {}",
         exp.file.experiment.name,
         human_secs(started.elapsed().as_secs_f64())
@@ -1130,8 +1130,8 @@ fn report(args: &ReportArgs) -> anyhow::Result<()> {
             30,
         )?;
     }
-    print!("{md}");
-    println!(
+    out!("{md}");
+    outln!(
         "\nreport: {} (tables.md, tables.tex, aggregates.csv, cells.csv, report.json{})",
         out.display(),
         if aggregates.is_empty() {
@@ -1214,7 +1214,7 @@ fn submit(args: &SubmitArgs) -> anyhow::Result<()> {
     }
     if args.dry_run {
         for (_, name, s) in &scripts {
-            println!("# {}\n{s}", script_dir.join(name).display());
+            outln!("# {}\n{s}", script_dir.join(name).display());
         }
         return Ok(());
     }
@@ -1245,14 +1245,14 @@ fn submit(args: &SubmitArgs) -> anyhow::Result<()> {
             .next()
             .unwrap_or_default()
             .to_string();
-        println!(
+        outln!(
             "submitted {} stages: job {id} ({})",
             kind.name(),
             path.display()
         );
         previous = Some(id);
     }
-    println!(
+    outln!(
         "follow with `lodac experiment status {}`; report with `lodac experiment report {}`",
         exp.path.display(),
         exp.path.display()

@@ -389,7 +389,7 @@ fn run_stage(
     let mut wait = |pid: Option<u32>| {
         if !said {
             let by = pid.map_or(String::new(), |p| format!(" (pid {p})"));
-            println!(
+            outln!(
                 "[pipeline] {name}: {} is being made by another process{by}; waiting for it",
                 dir.display()
             );
@@ -463,7 +463,7 @@ impl Plan {
         let stage = match &self.behaviour {
             BehaviourSource::None => return Ok(None),
             BehaviourSource::Given(s) => {
-                println!("[pipeline] behaviour policy: {} (given)", s.dir.display());
+                outln!("[pipeline] behaviour policy: {} (given)", s.dir.display());
                 return Ok(Some(StageRecord {
                     stage: "behaviour".into(),
                     dir: s.dir.clone(),
@@ -478,7 +478,7 @@ impl Plan {
             &stage.dir,
             || self.behaviour_done(),
             || {
-                println!("[pipeline] behaviour policy: {}", stage.dir.display());
+                outln!("[pipeline] behaviour policy: {}", stage.dir.display());
                 crate::cmd::behaviour::train_command(crate::cmd::behaviour::TrainArgs {
                     task: self.task.clone(),
                     steps: self.config.pipeline.behaviour_steps,
@@ -494,7 +494,7 @@ impl Plan {
     /// Stage 2: make the dataset (unless given or made).
     pub fn run_dataset(&self) -> anyhow::Result<StageRecord> {
         if self.dataset_given {
-            println!("[pipeline] dataset: {} (given)", self.dataset.dir.display());
+            outln!("[pipeline] dataset: {} (given)", self.dataset.dir.display());
             return Ok(StageRecord {
                 stage: "dataset".into(),
                 dir: self.dataset.dir.clone(),
@@ -508,7 +508,7 @@ impl Plan {
             dir,
             || self.dataset_done(),
             || {
-                println!("[pipeline] dataset: {}", dir.display());
+                outln!("[pipeline] dataset: {}", dir.display());
                 let behaviour = match (self.dataset_kind, &self.behaviour) {
                     (PipelineDataset::Random, _) => Behaviour::Policy(GeneratorPolicy::Random),
                     (PipelineDataset::Scripted, _) => Behaviour::Policy(GeneratorPolicy::Scripted),
@@ -539,9 +539,11 @@ impl Plan {
                     reference_episodes: p.reference_episodes,
                     out: dir.clone(),
                 })?;
-                println!(
+                outln!(
                     "[pipeline]   {} episodes, {} transitions in {:.0} s",
-                    summary.manifest.episodes, summary.manifest.transitions, summary.total_secs
+                    summary.manifest.episodes,
+                    summary.manifest.transitions,
+                    summary.total_secs
                 );
                 Ok(())
             },
@@ -556,7 +558,7 @@ impl Plan {
             &wm.dir,
             || self.world_model_done(),
             || {
-                println!("[pipeline] world model: {}", wm.dir.display());
+                outln!("[pipeline] world model: {}", wm.dir.display());
                 crate::cmd::world_model::train(crate::cmd::world_model::TrainArgs {
                     dataset: self.dataset.dir.clone(),
                     stop_after: None,
@@ -576,7 +578,7 @@ impl Plan {
             &agent.dir,
             || self.agent_done(i),
             || {
-                println!("[pipeline] agent {}: {}", algo.name(), agent.dir.display());
+                outln!("[pipeline] agent {}: {}", algo.name(), agent.dir.display());
                 crate::cmd::agent::train(&crate::cmd::agent::TrainArgs {
                     algo: *algo,
                     world_model: self.world_model.dir.clone(),
@@ -599,7 +601,7 @@ impl Plan {
             &eval_dir,
             || self.eval_done(i),
             || {
-                println!("[pipeline] evaluation {}: {episodes} episodes", algo.name());
+                outln!("[pipeline] evaluation {}: {episodes} episodes", algo.name());
                 crate::cmd::eval::evaluate(&EvalArgs {
                     run: agent.dir.clone(),
                     episodes,
@@ -769,7 +771,7 @@ fn built_by_other_commit(dir: &Path, ours: Option<&str>) -> Option<String> {
 
 /// Print the stage table and the results table.
 pub fn print_result(result: &PipelineResult) {
-    println!("\nstages:");
+    outln!("\nstages:");
     let ours = crate::version::build_info().git_commit;
     let mut other_code = 0;
     for s in &result.stages {
@@ -781,7 +783,7 @@ pub fn print_result(result: &PipelineResult) {
                 format!("  (reused; made by commit {commit})")
             }
         };
-        println!(
+        outln!(
             "  {:<22} {:>8.1} s  {}{note}",
             s.stage,
             s.secs,
@@ -789,27 +791,33 @@ pub fn print_result(result: &PipelineResult) {
         );
     }
     if other_code > 0 {
-        println!(
+        outln!(
             "  {other_code} reused stage(s) were made by another commit than this build ({}); stage \
              addresses cover the configuration, not the code: delete a stage's folder to make it again",
             ours.as_deref().unwrap_or("unknown")
         );
     }
-    println!(
+    outln!(
         "\nresults ({} episodes each):",
         result
             .reports
             .first()
             .map_or(0, |r| r.results.first().map_or(0, |x| x.summary.episodes))
     );
-    println!(
+    outln!(
         "  {:<14} {:<14} {:>9} {:>9} {:>11} {:>15} {:>11}",
-        "algorithm", "reward", "mean", "CVaR_0.7", "normalized", "norm. CVaR_0.7", "risk steps"
+        "algorithm",
+        "reward",
+        "mean",
+        "CVaR_0.7",
+        "normalized",
+        "norm. CVaR_0.7",
+        "risk steps"
     );
     for report in &result.reports {
         for r in &report.results {
             let s = &r.summary;
-            println!(
+            outln!(
                 "  {:<14} {:<14} {:>9.2} {:>9.2} {:>11} {:>15} {:>11}",
                 report.algo,
                 r.reward,
@@ -858,7 +866,7 @@ fn print_plan(plan: &Plan) {
         ));
     }
     for (stage, dir, done) in rows {
-        println!("  {stage:<22} {:<7} {}", state(done), dir.display());
+        outln!("  {stage:<22} {:<7} {}", state(done), dir.display());
     }
 }
 
@@ -928,14 +936,14 @@ pub fn quickstart(args: QuickstartArgs) -> anyhow::Result<()> {
             .iter()
             .find(|s| s.stage == format!("eval:{}", report.algo))
         {
-            println!(
+            outln!(
                 "  {} return histogram: {}",
                 report.algo,
                 stage.dir.join("stochastic/return_histogram.png").display()
             );
         }
     }
-    println!(
+    outln!(
         "\nquickstart finished in {:.0} s",
         started.elapsed().as_secs_f64()
     );

@@ -181,12 +181,15 @@ fn actions(args: &ActionsArgs) -> anyhow::Result<()> {
     )
     .map_err(anyhow::Error::msg)?;
     let path = write_model_report(&args.model, &folder, "actions", &result)?;
-    println!(
+    outln!(
         "action sensitivity: {} starts from {} episodes; feature distance scale: random pairs {:.3}, \
          one real step {:.3}",
-        result.starts, result.episodes, result.pair_distance, result.step_distance
+        result.starts,
+        result.episodes,
+        result.pair_distance,
+        result.step_distance
     );
-    println!(
+    outln!(
         "  {:>9} {:>4} {:>11} {:>11} {:>11} {:>10} {:>10} {:>10}",
         "actions",
         "k",
@@ -198,7 +201,7 @@ fn actions(args: &ActionsArgs) -> anyhow::Result<()> {
         "dist rec"
     );
     for r in &result.rows {
-        println!(
+        outln!(
             "  {:>9} {:>4} {:>11.4} {:>11.4} {:>11.4} {:>10.3} {:>10.3} {:>10.3}",
             r.actions.name(),
             r.step,
@@ -215,7 +218,7 @@ fn actions(args: &ActionsArgs) -> anyhow::Result<()> {
         result.row(ProbeActions::Recorded, k),
         result.row(ProbeActions::Random, k),
     ) {
-        println!(
+        outln!(
             "  at k = {k}: random actions move the imagined feature {:.3} from the recorded rollout \
              ({:.0}% of the random-pair scale); predicted reward {:.4} (recorded) vs {:.4} (random)",
             rand.dist_recorded,
@@ -224,7 +227,7 @@ fn actions(args: &ActionsArgs) -> anyhow::Result<()> {
             rand.reward_pred
         );
     }
-    println!("  report {}", path.display());
+    outln!("  report {}", path.display());
     Ok(())
 }
 
@@ -242,21 +245,32 @@ fn position(args: &PositionArgs) -> anyhow::Result<()> {
     )
     .map_err(anyhow::Error::msg)?;
     let path = write_model_report(&args.model, &folder, "position", &result)?;
-    println!(
+    outln!(
         "errors by position: {} whole episodes filtered with the posterior",
         result.episodes
     );
-    println!(
+    outln!(
         "  {:>9} {:>6} {:>10} {:>11} {:>11} {:>11}",
-        "rows", "n", "image MSE", "reward RMSE", "reward bias", "reward data"
+        "rows",
+        "n",
+        "image MSE",
+        "reward RMSE",
+        "reward bias",
+        "reward data"
     );
     for b in &result.bins {
-        println!(
+        outln!(
             "  {:>4}-{:<4} {:>6} {:>10.5} {:>11.4} {:>11.4} {:>11.4}",
-            b.start, b.end, b.rows, b.image_mse, b.reward_rmse, b.reward_bias, b.reward_data
+            b.start,
+            b.end,
+            b.rows,
+            b.image_mse,
+            b.reward_rmse,
+            b.reward_bias,
+            b.reward_data
         );
     }
-    println!("  report {}", path.display());
+    outln!("  report {}", path.display());
     Ok(())
 }
 
@@ -334,16 +348,18 @@ fn bc(args: &BcArgs) -> anyhow::Result<()> {
         "dataset_clean_return_mean": data_summary.mean,
     });
     let path = write_json(&args.model.world_model, "bc", &report)?;
-    println!(
+    outln!(
         "latent behaviour cloning: {} updates on {} B_latent transitions in {fit_secs:.0} s",
         args.updates,
         b_latent.len()
     );
-    println!(
+    outln!(
         "  action MSE: train {:.4}, held out {:.4}, constant mean action {:.4}",
-        fit.train_mse, fit.held_out_mse, fit.mean_action_mse
+        fit.train_mse,
+        fit.held_out_mse,
+        fit.mean_action_mse
     );
-    println!(
+    outln!(
         "  from pixels ({} episodes, deterministic reward): mean {:.1}, CVaR_0.7 {:.1}{}; the dataset's \
          episodes on the same reward: mean {:.1}",
         returns.len(),
@@ -354,7 +370,7 @@ fn bc(args: &BcArgs) -> anyhow::Result<()> {
             .map_or(String::new(), |n| format!(" (normalized {n:.1})")),
         data_summary.mean
     );
-    println!("  report {}", path.display());
+    outln!("  report {}", path.display());
     Ok(())
 }
 
@@ -495,21 +511,31 @@ fn agent_reward(args: &AgentRewardArgs) -> anyhow::Result<()> {
         "lengths": episodes.iter().map(|e| e.length).collect::<Vec<_>>(), "table": table,
     });
     let path = write_json(&args.run, "agent_reward", &report)?;
-    println!(
+    outln!(
         "model reward vs true reward along {n} evaluation episodes of {} (deterministic reward, mean \
          return {mean_return:.1})",
         inputs.algo.name()
     );
-    println!(
+    outln!(
         "  {:>12} {:>7} {:>10} {:>10} {:>8} {:>7}",
-        "", "pairs", "pred mean", "true mean", "RMSE", "corr"
+        "",
+        "pairs",
+        "pred mean",
+        "true mean",
+        "RMSE",
+        "corr"
     );
     for r in &table {
-        println!(
+        outln!(
             "  {:>12} {:>7} {:>10.4} {:>10.4} {:>8.4} {:>7.3}",
-            r.what, r.pairs, r.pred_mean, r.true_mean, r.rmse, r.corr
+            r.what,
+            r.pairs,
+            r.pred_mean,
+            r.true_mean,
+            r.rmse,
+            r.corr
         );
     }
-    println!("  report {}", path.display());
+    outln!("  report {}", path.display());
     Ok(())
 }

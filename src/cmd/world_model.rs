@@ -211,7 +211,7 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
         let (rgb, h, w) = grid.grid();
         lodac_eval::plot::write_png(&out.join("open_loop.png"), w as u32, h as u32, &rgb)?;
     }
-    println!(
+    outln!(
         "world model {} on {} ({}): {} sequences of {} frames",
         args.run.display(),
         folder.display(),
@@ -223,17 +223,23 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
         errors.sequences,
         seq_len
     );
-    println!(
+    outln!(
         "  reconstruction image MSE {:.5}; reward RMSE {:.4}, correlation {:.3}",
-        errors.recon_image_mse, errors.recon_reward_rmse, errors.recon_reward_corr
+        errors.recon_image_mse,
+        errors.recon_reward_rmse,
+        errors.recon_reward_corr
     );
-    println!("  open loop after {} frames:", args.context);
-    println!(
+    outln!("  open loop after {} frames:", args.context);
+    outln!(
         "  {:>4} {:>12} {:>12} {:>12} {:>12}",
-        "step", "image MSE", "last frame", "mean image", "reward RMSE"
+        "step",
+        "image MSE",
+        "last frame",
+        "mean image",
+        "reward RMSE"
     );
     for h in 0..errors.open_loop_image_mse.len() {
-        println!(
+        outln!(
             "  {:>4} {:>12.5} {:>12.5} {:>12.5} {:>12.4}",
             h + 1,
             errors.open_loop_image_mse[h],
@@ -242,10 +248,8 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
             errors.open_loop_reward_rmse[h]
         );
     }
-    println!(
-        "  (baselines on the same frames: the last context frame repeated, and the mean image)"
-    );
-    println!("  report {}", out.join("held_out.json").display());
+    outln!("  (baselines on the same frames: the last context frame repeated, and the mean image)");
+    outln!("  report {}", out.join("held_out.json").display());
     Ok(())
 }
 
@@ -386,7 +390,7 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
     }
     progress.finish();
     metrics.flush()?;
-    println!(
+    outln!(
         "world model: {} updates ({} this run) in {:.0} s; checkpoint {}",
         learner.step,
         learner.step - first_step,
