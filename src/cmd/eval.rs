@@ -161,7 +161,8 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         r.random.zip(r.expert)
     });
     let out = args.run.join("eval");
-    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    // One evaluator per agent at a time; the lock also clears what a killed one left half-written.
+    let _lock = lodac_log::run_dir::lock_folder(&out)?;
     let eval_seeds = SeedTree::new(args.seed).child("eval");
     let mut results = Vec::new();
     for (name, stochastic) in [("deterministic", false), ("stochastic", true)] {

@@ -264,18 +264,39 @@ fn is_bookkeeping(name: &std::ffi::OsStr) -> bool {
     name == ".lock" || (name.starts_with('.') && name.ends_with(".tmp"))
 }
 
-/// Remove the temporary files that killed writers left in `root`: only the lock holder writes there,
-/// and we hold the lock.
+/// Remove the temporary files that killed writers left in `root` and its subfolders: only the lock
+/// holder writes there, and we hold the lock. A subfolder with its own `.lock` (an agent's `eval/`,
+/// [`lock_folder`]) belongs to that lock's holder and is left alone.
 fn remove_stale_temporaries(root: &Path) -> Result<(), RunDirError> {
     for entry in fs::read_dir(root).map_err(io(root))? {
         let entry = entry.map_err(io(root))?;
-        let name = entry.file_name();
-        if name != ".lock" && is_bookkeeping(&name) {
-            let path = entry.path();
+        let (name, path) = (entry.file_name(), entry.path());
+        if entry.file_type().map_err(io(&path))?.is_dir() {
+            if !path.join(".lock").exists() {
+                remove_stale_temporaries(&path)?;
+            }
+        } else if name != ".lock" && is_bookkeeping(&name) {
             fs::remove_file(&path).map_err(io(&path))?;
         }
     }
     Ok(())
+}
+
+/// An exclusive lock on a folder that is not a run directory of its own (an agent's `eval/`), held
+/// until it is dropped. A second holder gets [`RunDirError::Locked`] with this one's pid.
+#[derive(Debug)]
+pub struct FolderLock {
+    _file: File,
+}
+
+/// Create `root` if needed, lock it (`root/.lock`), and remove the temporary files that killed
+/// writers left below it (a SIGKILL during an evaluation's GIF left `.best.gif.PID.tmp` for good
+/// before this lock existed: found by `tests/kill9.rs`).
+pub fn lock_folder(root: &Path) -> Result<FolderLock, RunDirError> {
+    fs::create_dir_all(root).map_err(io(root))?;
+    let file = lock(root)?;
+    remove_stale_temporaries(root)?;
+    Ok(FolderLock { _file: file })
 }
 
 /// Remove everything in `root` except the lock file we hold.
@@ -459,6 +480,39 @@ mod tests {
         let err = RunDir::open(&other, Reuse::Force, CONFIG, "x", &build()).expect_err("refuse");
         assert!(matches!(err, RunDirError::NotARun(_)), "{err}");
         assert!(other.join("precious.txt").exists());
+    }
+
+    #[test]
+    fn stale_temporaries_go_from_every_subfolder_but_one_with_its_own_lock() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let root = tmp.path().join("r");
+        drop(RunDir::open(&root, Reuse::Refuse, CONFIG, "x", &build()).expect("open"));
+        let (ckpt, eval) = (root.join("checkpoints"), root.join("eval"));
+        for dir in [&ckpt, &eval.join("deterministic")] {
+            fs::create_dir_all(dir).expect("mkdir");
+        }
+        fs::write(ckpt.join(".agent.safetensors.4242.tmp"), "half").expect("write");
+        let live = eval.join("deterministic/.best.gif.4243.tmp");
+        fs::write(&live, "being written").expect("write");
+        let eval_lock = lock_folder(&eval).expect("lock eval");
+        assert!(
+            !live.exists(),
+            "lock_folder removes its own stale temporaries"
+        );
+        fs::write(&live, "being written").expect("write");
+        let _dir = RunDir::open(&root, Reuse::Resume, CONFIG, "x", &build()).expect("resume");
+        assert!(
+            !ckpt.join(".agent.safetensors.4242.tmp").exists(),
+            "stale checkpoint temporary"
+        );
+        assert!(live.exists(), "a folder under its own lock is not touched");
+        let err = lock_folder(&eval).expect_err("held");
+        assert!(
+            matches!(err, RunDirError::Locked(_, Some(pid)) if pid == std::process::id()),
+            "{err}"
+        );
+        drop(eval_lock);
+        lock_folder(&eval).expect("free again");
     }
 
     #[test]
