@@ -270,9 +270,21 @@ fn kill(mut child: Child) {
     child.wait().expect("reap the pipeline");
 }
 
-/// Run one attempt; kill it after `delay` or, if `at_write` is set, when the `skip`-th new
-/// temporary file appears (whichever comes first).
-fn attempt(runs: &Path, delay: Duration, at_write: Option<usize>) -> Ending {
+/// The writes a write-kill waits for, one drawn per kill: a checkpoint, a latent or replay buffer, a
+/// dataset episode, an evaluation's returns or report, or any file (after a random number of others).
+/// If the attempt makes no such write (its stage is done), the random delay ends it.
+const WRITE_TARGETS: [&str; 6] = [
+    ".safetensors.",
+    ".f32.",
+    ".npz.",
+    ".returns.csv.",
+    ".report.json.",
+    "",
+];
+
+/// Run one attempt; kill it after `delay` or, if `at_write` is set, when a new temporary file whose
+/// name contains its pattern appears, after `skip` others (whichever comes first).
+fn attempt(runs: &Path, delay: Duration, at_write: Option<(&str, usize)>) -> Ending {
     let child = pipeline(runs).spawn().expect("spawn lodac pipeline");
     let started = Instant::now();
     let mut seen = std::collections::HashSet::new();
@@ -287,9 +299,14 @@ fn attempt(runs: &Path, delay: Duration, at_write: Option<usize>) -> Ending {
                 .expect("output");
             return Ending::Finished(out);
         }
-        if let Some(skip) = at_write {
+        if let Some((pattern, skip)) = at_write {
             for p in files(runs) {
-                if is_temporary(&p) && seen.insert(p.clone()) && seen.len() > skip {
+                let name = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
+                if is_temporary(&p)
+                    && name.contains(pattern)
+                    && seen.insert(p.clone())
+                    && seen.len() > skip
+                {
                     kill(child.take().expect("running"));
                     return Ending::AtWrite(p);
                 }
@@ -303,20 +320,20 @@ fn attempt(runs: &Path, delay: Duration, at_write: Option<usize>) -> Ending {
     }
 }
 
-/// One trial: `kills` SIGKILLs, then runs to the end; returns the comparable files, the table and
-/// how many kills left a temporary file behind (killed mid-write).
+/// One trial: up to `kills` SIGKILLs, then a run to the end; returns the comparable files, the
+/// table, how many kills landed and how many of them left a temporary file behind (killed mid-write).
 fn interrupted_run(
     runs: &Path,
     kills: u64,
     reference_secs: f64,
     rng: &mut ChaCha8Rng,
-) -> (BTreeMap<PathBuf, Vec<u8>>, String, u64) {
+) -> (BTreeMap<PathBuf, Vec<u8>>, String, u64, u64) {
     let mut done = 0;
     let mut mid_write = 0;
     // The delays are drawn so that `kills` of them cover about the uninterrupted run; after an
     // attempt that changed nothing on disk (killed before its first checkpoint) the scale doubles,
     // so every trial ends.
-    let mut scale = (2.0 * reference_secs / kills.max(1) as f64).max(0.5);
+    let mut scale = (1.5 * reference_secs / kills.max(1) as f64).max(0.5);
     let mut attempts = 0;
     while done < kills {
         attempts += 1;
@@ -326,7 +343,15 @@ fn interrupted_run(
         );
         let before = footprint(runs);
         let delay = Duration::from_secs_f64(scale * rng.random_range(0.1..1.0));
-        let at_write = (done % 2 == 1).then(|| rng.random_range(0..12usize));
+        let at_write = (done % 2 == 1).then(|| {
+            let pattern = WRITE_TARGETS[rng.random_range(0..WRITE_TARGETS.len())];
+            let skip = if pattern.is_empty() {
+                rng.random_range(0..12usize)
+            } else {
+                0
+            };
+            (pattern, skip)
+        });
         let ending = attempt(runs, delay, at_write);
         let left = files(runs).into_iter().filter(|p| is_temporary(p)).count();
         match ending {
@@ -377,11 +402,9 @@ fn interrupted_run(
         leftovers.is_empty(),
         "temporary files left after the runs finished: {leftovers:?}"
     );
-    assert!(
-        done == kills,
-        "only {done} of {kills} kills landed before the run finished"
-    );
-    (compared(runs), results_table(&out), mid_write)
+    // A trial whose last delays outlast the remaining work lands fewer kills; it still compares.
+    assert!(done >= 1, "no kill landed before the run finished");
+    (compared(runs), results_table(&out), done, mid_write)
 }
 
 #[test]
@@ -413,11 +436,11 @@ fn a_pipeline_killed_anywhere_and_rerun_equals_an_uninterrupted_one() {
         reference.keys().collect::<Vec<_>>()
     );
     let mut rng = SeedTree::new(seed).child("kill9").rng();
-    let (mut identical, mut mid_write) = (0, 0);
+    let (mut identical, mut killed, mut mid_write) = (0, 0, 0);
     for trial in 0..trials {
         let runs = tmp.path().join(format!("trial-{trial}"));
-        let (got, table, mid) = interrupted_run(&runs, kills, reference_secs, &mut rng);
-        mid_write += mid;
+        let (got, table, landed, mid) = interrupted_run(&runs, kills, reference_secs, &mut rng);
+        (killed, mid_write) = (killed + landed, mid_write + mid);
         let differ: Vec<&PathBuf> = reference
             .keys()
             .chain(got.keys())
@@ -452,8 +475,7 @@ fn a_pipeline_killed_anywhere_and_rerun_equals_an_uninterrupted_one() {
         std::fs::remove_dir_all(&runs).ok();
     }
     eprintln!(
-        "kill9: {identical}/{trials} identical; {} kills ({mid_write} mid-write), {} files compared per run, reference {reference_secs:.1} s",
-        trials * kills,
+        "kill9: {identical}/{trials} identical; {killed} kills ({mid_write} mid-write), {} files compared per run, reference {reference_secs:.1} s",
         reference.len()
     );
 }
