@@ -365,6 +365,15 @@ fn with_task(layers: &ConfigArgs, task: &str) -> ConfigArgs {
 const WAIT_POLL: std::time::Duration = std::time::Duration::from_secs(1);
 
 /// Whether `error` is a run directory held by another process.
+fn is_not_empty(error: &anyhow::Error) -> bool {
+    error.chain().any(|c| {
+        matches!(
+            c.downcast_ref::<lodac_log::run_dir::RunDirError>(),
+            Some(lodac_log::run_dir::RunDirError::NotEmpty(..))
+        )
+    })
+}
+
 fn is_locked(error: &anyhow::Error) -> bool {
     error.chain().any(|c| {
         matches!(
@@ -397,6 +406,7 @@ fn run_stage(
         }
         std::thread::sleep(WAIT_POLL);
     };
+    let mut retried = false;
     let reused = loop {
         if done() {
             break true;
@@ -409,6 +419,12 @@ fn run_stage(
             Ok(()) => break false,
             // Taken between our look and our open: wait for that process instead.
             Err(e) if is_locked(&e) => wait(None),
+            // Started by another process between our look and our open (its folder was empty when
+            // this attempt chose a fresh run, and held files when it opened): look again, once.
+            Err(e) if is_not_empty(&e) && !retried => {
+                retried = true;
+                wait(None);
+            }
             Err(e) => return Err(e),
         }
     };

@@ -137,6 +137,10 @@ impl RunDir {
                 .any(|e| e.is_ok_and(|e| !is_bookkeeping(&e.file_name())));
         let is_run = root.join("config.toml").is_file();
         if has_files {
+            // Another process holds it: say so (a caller may wait) rather than "not empty".
+            if let Some(pid) = held_by(root) {
+                return Err(RunDirError::Locked(root.to_path_buf(), Some(pid)));
+            }
             match reuse {
                 Reuse::Refuse => return Err(RunDirError::NotEmpty(root.to_path_buf())),
                 Reuse::Force if !is_run => return Err(RunDirError::NotARun(root.to_path_buf())),
