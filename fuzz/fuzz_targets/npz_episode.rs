@@ -14,6 +14,10 @@ fuzz_target!(|data: &[u8]| {
         for t in 0..episode.len() {
             let _ = (episode.frame(t), episode.action_at(t), episode.state_at(t));
         }
-        let _ = (episode.episode_return(), episode.transitions(), episode.memory_bytes());
+        let _ = (
+            episode.episode_return(),
+            episode.transitions(),
+            episode.memory_bytes(),
+        );
     }
 });
