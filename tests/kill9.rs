@@ -90,7 +90,15 @@ fn files(root: &Path) -> Vec<PathBuf> {
 fn is_temporary(path: &Path) -> bool {
     path.file_name()
         .and_then(|n| n.to_str())
-        .is_some_and(|n| n.starts_with('.') && n.ends_with(".tmp"))
+        .is_some_and(lodac_core::fs::is_temporary_name)
+}
+
+/// The temporaries under `root`: a writer killed before its rename left each one.
+fn temporaries(root: &Path) -> Vec<PathBuf> {
+    files(root)
+        .into_iter()
+        .filter(|p| is_temporary(p))
+        .collect()
 }
 
 /// The files the comparison reads, by relative path: what a later stage, a resume or a user reads.
@@ -285,35 +293,24 @@ const WRITE_TARGETS: [&str; 6] = [
 /// Run one attempt; kill it after `delay` or, if `at_write` is set, when a new temporary file whose
 /// name contains its pattern appears, after `skip` others (whichever comes first).
 fn attempt(runs: &Path, delay: Duration, at_write: Option<(&str, usize)>) -> Ending {
-    let child = pipeline(runs).spawn().expect("spawn lodac pipeline");
+    let mut child = pipeline(runs).spawn().expect("spawn lodac pipeline");
     let started = Instant::now();
     let mut seen = std::collections::HashSet::new();
-    let mut child = Some(child);
     loop {
-        let c = child.as_mut().expect("running");
-        if c.try_wait().expect("poll the pipeline").is_some() {
-            let out = child
-                .take()
-                .expect("running")
-                .wait_with_output()
-                .expect("output");
-            return Ending::Finished(out);
+        if child.try_wait().expect("poll the pipeline").is_some() {
+            return Ending::Finished(child.wait_with_output().expect("output"));
         }
         if let Some((pattern, skip)) = at_write {
-            for p in files(runs) {
+            for p in temporaries(runs) {
                 let name = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
-                if is_temporary(&p)
-                    && name.contains(pattern)
-                    && seen.insert(p.clone())
-                    && seen.len() > skip
-                {
-                    kill(child.take().expect("running"));
+                if name.contains(pattern) && seen.insert(p.clone()) && seen.len() > skip {
+                    kill(child);
                     return Ending::AtWrite(p);
                 }
             }
         }
         if started.elapsed() >= delay {
-            kill(child.take().expect("running"));
+            kill(child);
             return Ending::AtRandom(started.elapsed().as_secs_f64());
         }
         std::thread::sleep(Duration::from_millis(1));
@@ -353,7 +350,7 @@ fn interrupted_run(
             (pattern, skip)
         });
         let ending = attempt(runs, delay, at_write);
-        let left = files(runs).into_iter().filter(|p| is_temporary(p)).count();
+        let left = temporaries(runs).len();
         match ending {
             Ending::Finished(out) => {
                 assert!(
@@ -394,10 +391,7 @@ fn interrupted_run(
         "the final rerun after {done} kills failed:\n{}",
         common::stderr(&out)
     );
-    let leftovers: Vec<PathBuf> = files(runs)
-        .into_iter()
-        .filter(|p| is_temporary(p))
-        .collect();
+    let leftovers = temporaries(runs);
     assert!(
         leftovers.is_empty(),
         "temporary files left after the runs finished: {leftovers:?}"

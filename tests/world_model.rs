@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{lodac, make_random_dataset, ok, stderr, stdout};
+use common::{debug_world_model_args, lodac, make_random_dataset, ok, stderr, stdout};
 
 use std::path::Path;
 
@@ -75,31 +75,13 @@ fn trains_checkpoints_and_resumes_exactly() {
     assert_eq!(rows.len(), 40, "one row per update");
 
     // Refuses to reuse the directory without --resume / --force.
-    let out = lodac(&[
-        "world-model",
-        "train",
-        "--dataset",
-        data,
-        "--preset",
-        "debug",
-        "--run-dir",
-        whole_s,
-    ]);
+    let out = lodac(&debug_world_model_args(data, whole_s));
     assert!(!out.status.success());
 
     // Interrupted after 13 updates, then resumed: same losses and the same final weights.
     let parts = tmp.path().join("parts");
     let parts_s = parts.to_str().expect("utf8");
-    let train = [
-        "world-model",
-        "train",
-        "--dataset",
-        data,
-        "--preset",
-        "debug",
-        "--run-dir",
-        parts_s,
-    ];
+    let train = debug_world_model_args(data, parts_s);
     ok(lodac(&[&train[..], &["--stop-after", "13"]].concat()));
     assert_eq!(losses(&parts).len(), 13);
     ok(lodac(&[&train[..], &["--resume"]].concat()));
@@ -204,16 +186,10 @@ fn refuses_a_dataset_made_with_another_task_revision() {
         .remove("task_revision");
     std::fs::write(&path, manifest.to_string()).expect("write manifest");
     let run_dir = tmp.path().join("wm");
-    let out = lodac(&[
-        "world-model",
-        "train",
-        "--dataset",
+    let out = lodac(&debug_world_model_args(
         data_s,
-        "--preset",
-        "debug",
-        "--run-dir",
         run_dir.to_str().expect("utf8"),
-    ]);
+    ));
     assert!(!out.status.success(), "old data must be refused");
     let err = stderr(&out);
     assert!(

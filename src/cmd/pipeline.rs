@@ -12,6 +12,7 @@ use std::time::Instant;
 
 use anyhow::Context;
 use clap::Args;
+use lodac_log::run_dir::RunDirError;
 use serde::Serialize;
 
 use crate::cli::{ConfigArgs, RunArgs};
@@ -364,29 +365,11 @@ fn with_task(layers: &ConfigArgs, task: &str) -> ConfigArgs {
 /// How often a pipeline waiting for another process's stage looks again.
 const WAIT_POLL: std::time::Duration = std::time::Duration::from_secs(1);
 
-/// Whether `error` is a run directory held by another process.
-fn is_not_empty(error: &anyhow::Error) -> bool {
-    error.chain().any(|c| {
-        matches!(
-            c.downcast_ref::<lodac_log::run_dir::RunDirError>(),
-            Some(lodac_log::run_dir::RunDirError::NotEmpty(..))
-        )
-    })
+/// The run-directory error behind `error`, if there is one.
+fn run_dir_error(error: &anyhow::Error) -> Option<&RunDirError> {
+    error.chain().find_map(|c| c.downcast_ref())
 }
 
-fn is_locked(error: &anyhow::Error) -> bool {
-    error.chain().any(|c| {
-        matches!(
-            c.downcast_ref::<lodac_log::run_dir::RunDirError>(),
-            Some(lodac_log::run_dir::RunDirError::Locked(..))
-        )
-    })
-}
-
-/// Run a stage unless `done` says it is finished; its record either way. While another process holds
-/// the stage's run directory (a second pipeline or experiment runner on the same `runs_dir`, as on a
-/// cluster), wait for it: when it finishes, the stage is reused; when it stops unfinished, it is run
-/// here.
 fn run_stage(
     name: &str,
     dir: &Path,
@@ -418,10 +401,10 @@ fn run_stage(
         match run() {
             Ok(()) => break false,
             // Taken between our look and our open: wait for that process instead.
-            Err(e) if is_locked(&e) => wait(None),
+            Err(e) if matches!(run_dir_error(&e), Some(RunDirError::Locked(..))) => wait(None),
             // Started by another process between our look and our open (its folder was empty when
             // this attempt chose a fresh run, and held files when it opened): look again, once.
-            Err(e) if is_not_empty(&e) && !retried => {
+            Err(e) if matches!(run_dir_error(&e), Some(RunDirError::NotEmpty(_))) && !retried => {
                 retried = true;
                 wait(None);
             }

@@ -40,9 +40,9 @@ pub fn fails_with(args: &[&str], words: &[&str]) -> String {
     err
 }
 
-/// `lodac world-model train --preset debug` on `data` into `run`.
-pub fn train_debug_world_model(data: &str, run: &str) {
-    ok(lodac(&[
+/// The arguments of `lodac world-model train --preset debug` on `data` into `run`.
+pub fn debug_world_model_args<'a>(data: &'a str, run: &'a str) -> [&'a str; 8] {
+    [
         "world-model",
         "train",
         "--dataset",
@@ -51,7 +51,12 @@ pub fn train_debug_world_model(data: &str, run: &str) {
         "debug",
         "--run-dir",
         run,
-    ]));
+    ]
+}
+
+/// `lodac world-model train --preset debug` on `data` into `run`.
+pub fn train_debug_world_model(data: &str, run: &str) {
+    ok(lodac(&debug_world_model_args(data, run)));
 }
 
 /// `lodac dataset make` of `transitions` random-policy point_mass_risky transitions into `out`, with

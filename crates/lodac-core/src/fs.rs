@@ -37,6 +37,12 @@ pub fn atomic_write_with(
     result.map_err(|e| io::Error::new(e.kind(), format!("writing {}: {e}", path.display())))
 }
 
+/// Whether a file name is an [`atomic_write`] temporary (`.{name}.{pid}.tmp`): what a writer killed
+/// before its rename leaves behind.
+pub fn is_temporary_name(name: &str) -> bool {
+    name.starts_with('.') && name.ends_with(".tmp")
+}
+
 /// The temporary sibling used while `path` is written: `.{name}.{pid}.tmp` in the same folder.
 fn temp_path(path: &Path) -> PathBuf {
     let name = path

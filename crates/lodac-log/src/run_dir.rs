@@ -265,7 +265,7 @@ fn lock(root: &Path) -> Result<File, RunDirError> {
 /// `.lock`, or a temporary file of an atomic write (`.{name}.{pid}.tmp`, `lodac_core::fs`).
 fn is_bookkeeping(name: &std::ffi::OsStr) -> bool {
     let name = name.to_string_lossy();
-    name == ".lock" || (name.starts_with('.') && name.ends_with(".tmp"))
+    name == ".lock" || lodac_core::fs::is_temporary_name(&name)
 }
 
 /// Remove the temporary files that killed writers left in `root` and its subfolders: only the lock
