@@ -117,7 +117,7 @@ impl ConvEncoder {
     pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
         let mut x = x;
         for conv in &self.convs {
-            x = relu(conv.forward(x));
+            x = relu(crate::gemm_conv::conv2d(conv, x));
         }
         x.flatten(1, 3)
     }
@@ -192,7 +192,7 @@ impl ConvDecoder {
         let mut x = x.reshape([n, c, 1, 1]);
         let last = self.deconvs.len().saturating_sub(1);
         for (i, deconv) in self.deconvs.iter().enumerate() {
-            x = deconv.forward(x);
+            x = crate::gemm_conv::conv_transpose2d(deconv, x);
             if i < last {
                 x = relu(x);
             }

@@ -60,6 +60,7 @@ pub mod checkpoint;
 pub mod conv;
 pub mod device;
 pub mod gaussian;
+pub mod gemm_conv;
 pub mod gru;
 pub mod iqn;
 pub mod mlp;

@@ -1,0 +1,696 @@
+//! The world model's convolutions as im2col + GEMM, with their own backward pass.
+//!
+//! burn-flex 0.22 runs the encoder's first layer (3 input channels) on a direct "small channel"
+//! kernel, and every transposed convolution (the decoder, and every convolution's input gradient)
+//! as one small GEMM per sample followed by a scalar col2im loop. Measured on the `cpu` world
+//! model's shapes (256 frames of 64x64, depth 16; docs/performance.md), the convolutions were
+//! nearly all of a training step, at 2-5 GFLOP/s. Here every convolution, forward and backward, is
+//! one GEMM per sample on an im2col matrix, the layout of Caffe's and PyTorch's CPU convolutions:
+//!
+//! ```text
+//! cols[(c, ki, kj), (oh, ow)] = x[c, oh * s + ki, ow * s + kj]       (im2col, [C k k, Ho Wo])
+//! y      = W cols + b                                               (forward, W: [Co, C k k])
+//! dx     = col2im(W^T dy)                                           (input gradient)
+//! dW     = sum_n dy_n cols_n^T,   db = sum_{n, oh, ow} dy           (weight and bias gradients)
+//! ```
+//!
+//! A transposed convolution with weight `[Cin, Cout, k, k]` is the input gradient of the
+//! convolution with the same weight read as `[Co = Cin, C = Cout, k, k]`, so the same three kernels
+//! serve both. Only what the world model uses is supported: square kernels, one stride, no
+//! padding, no dilation, one group, f32; [`conv2d`] and [`conv_transpose2d`] fall back to burn's
+//! own operations for anything else, and on any backend but burn's CPU backend.
+//!
+//! Samples run in parallel (rayon); each result is computed by one thread in a fixed order, and the
+//! weight gradient sums fixed chunks of samples in order, so results do not depend on the number of
+//! threads.
+
+use burn::backend::autodiff::Autodiff;
+use burn::backend::autodiff::NodeId;
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::ops::FloatTensorOps;
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{Backend, Dispatch, DispatchDevice, Flex, TensorMetadata, backend_extension};
+use burn::nn::PaddingConfig2d;
+use burn::nn::conv::{Conv2d, ConvTranspose2d};
+use burn::tensor::{DType, TensorData};
+use rayon::prelude::*;
+
+use crate::{Device, Tensor};
+
+/// The geometry of one convolution `[N, C, H, W] -> [N, Co, Ho, Wo]`, kernel `k`, stride `s`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ConvGeometry {
+    /// Batch `N`.
+    pub n: usize,
+    /// Input channels `C`.
+    pub c: usize,
+    /// Input height `H`.
+    pub h: usize,
+    /// Input width `W`.
+    pub w: usize,
+    /// Output channels `Co`.
+    pub co: usize,
+    /// Kernel size `k` (square).
+    pub k: usize,
+    /// Stride `s` (both axes).
+    pub s: usize,
+}
+
+impl ConvGeometry {
+    /// Output height `(H - k) / s + 1`.
+    pub fn ho(&self) -> usize {
+        (self.h - self.k) / self.s + 1
+    }
+
+    /// Output width `(W - k) / s + 1`.
+    pub fn wo(&self) -> usize {
+        (self.w - self.k) / self.s + 1
+    }
+
+    fn ckk(&self) -> usize {
+        self.c * self.k * self.k
+    }
+
+    fn out_plane(&self) -> usize {
+        self.ho() * self.wo()
+    }
+
+    fn in_sample(&self) -> usize {
+        self.c * self.h * self.w
+    }
+}
+
+/// `cols [C k k, Ho Wo]` of one sample `x [C, H, W]`.
+fn im2col(g: &ConvGeometry, x: &[f32], cols: &mut [f32]) {
+    let (ho, wo) = (g.ho(), g.wo());
+    let plane = ho * wo;
+    for c in 0..g.c {
+        for ki in 0..g.k {
+            for kj in 0..g.k {
+                let row = &mut cols[((c * g.k + ki) * g.k + kj) * plane..][..plane];
+                for oh in 0..ho {
+                    let src = &x[(c * g.h + oh * g.s + ki) * g.w + kj..];
+                    let dst = &mut row[oh * wo..(oh + 1) * wo];
+                    if g.s == 1 {
+                        dst.copy_from_slice(&src[..wo]);
+                    } else {
+                        for (ow, d) in dst.iter_mut().enumerate() {
+                            *d = src[ow * g.s];
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// `dx [C, H, W] += col2im(dcols [C k k, Ho Wo])` for one sample (the adjoint of [`im2col`]).
+fn col2im(g: &ConvGeometry, dcols: &[f32], dx: &mut [f32]) {
+    let (ho, wo) = (g.ho(), g.wo());
+    let plane = ho * wo;
+    for c in 0..g.c {
+        for ki in 0..g.k {
+            for kj in 0..g.k {
+                let row = &dcols[((c * g.k + ki) * g.k + kj) * plane..][..plane];
+                for oh in 0..ho {
+                    let dst = &mut dx[(c * g.h + oh * g.s + ki) * g.w + kj..];
+                    for (ow, &v) in row[oh * wo..(oh + 1) * wo].iter().enumerate() {
+                        dst[ow * g.s] += v;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// `dst [m, n] = (accumulate ? dst : 0) + lhs [m, k] rhs [k, n]` on this thread, each operand
+/// given by its (row, column) strides.
+#[allow(unsafe_code, clippy::too_many_arguments)]
+fn gemm_strided(
+    (m, n, k): (usize, usize, usize),
+    dst: &mut [f32],
+    accumulate: bool,
+    lhs: &[f32],
+    (lhs_rs, lhs_cs): (usize, usize),
+    rhs: &[f32],
+    (rhs_rs, rhs_cs): (usize, usize),
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    assert!(dst.len() >= m * n, "gemm: destination too small");
+    if k > 0 {
+        assert!(
+            lhs.len() > (m - 1) * lhs_rs + (k - 1) * lhs_cs,
+            "gemm: lhs too small"
+        );
+        assert!(
+            rhs.len() > (k - 1) * rhs_rs + (n - 1) * rhs_cs,
+            "gemm: rhs too small"
+        );
+    }
+    // SAFETY: the asserts above keep every element gemm reads (lhs, rhs) or writes (dst, row-major
+    // m x n) inside its slice; `dst` is a unique borrow, so it aliases neither operand.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            lhs.as_ptr(),
+            lhs_cs as isize,
+            lhs_rs as isize,
+            rhs.as_ptr(),
+            rhs_cs as isize,
+            rhs_rs as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
+/// Samples per partial sum of the weight gradient: fixed, so that the order of the sum, and the
+/// result, do not depend on the number of threads.
+const WEIGHT_GRAD_CHUNK: usize = 8;
+
+/// Convolution forward: `y [N, Co, Ho, Wo] = W cols_n + b` from `x [N, C, H, W]`,
+/// `weight [Co, C, k, k]` and `bias [Co]` (or none).
+pub fn conv_forward(g: &ConvGeometry, x: &[f32], weight: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
+    let (plane, ckk) = (g.out_plane(), g.ckk());
+    let out_sample = g.co * plane;
+    let mut y = vec![0.0; g.n * out_sample];
+    y.par_chunks_mut(out_sample.max(1))
+        .zip(x.par_chunks(g.in_sample().max(1)))
+        .for_each_init(
+            || vec![0.0; ckk * plane],
+            |cols, (y_n, x_n)| {
+                im2col(g, x_n, cols);
+                if let Some(bias) = bias {
+                    for (row, &b) in y_n.chunks_mut(plane).zip(bias) {
+                        row.fill(b);
+                    }
+                }
+                let lhs = (ckk, 1);
+                gemm_strided(
+                    (g.co, plane, ckk),
+                    y_n,
+                    bias.is_some(),
+                    weight,
+                    lhs,
+                    cols,
+                    (plane, 1),
+                );
+            },
+        );
+    y
+}
+
+/// Convolution input gradient: `dx [N, C, H, W] = col2im(W^T dy_n)` from `dy [N, Co, Ho, Wo]` and
+/// `weight [Co, C, k, k]`. Also the forward of the transposed convolution.
+pub fn conv_input_grad(g: &ConvGeometry, dy: &[f32], weight: &[f32]) -> Vec<f32> {
+    let (plane, ckk) = (g.out_plane(), g.ckk());
+    let mut dx = vec![0.0; g.n * g.in_sample()];
+    dx.par_chunks_mut(g.in_sample().max(1))
+        .zip(dy.par_chunks((g.co * plane).max(1)))
+        .for_each_init(
+            || vec![0.0; ckk * plane],
+            |dcols, (dx_n, dy_n)| {
+                // W^T [C k k, Co]: element (i, j) is weight[j * ckk + i].
+                gemm_strided(
+                    (ckk, plane, g.co),
+                    dcols,
+                    false,
+                    weight,
+                    (1, ckk),
+                    dy_n,
+                    (plane, 1),
+                );
+                col2im(g, dcols, dx_n);
+            },
+        );
+    dx
+}
+
+/// Convolution weight gradient: `dW [Co, C, k, k] = sum_n dy_n cols_n^T` from `x [N, C, H, W]` and
+/// `dy [N, Co, Ho, Wo]`.
+pub fn conv_weight_grad(g: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
+    let (plane, ckk) = (g.out_plane(), g.ckk());
+    let (in_sample, out_sample) = (g.in_sample().max(1), (g.co * plane).max(1));
+    let partials: Vec<Vec<f32>> = x
+        .par_chunks(WEIGHT_GRAD_CHUNK * in_sample)
+        .zip(dy.par_chunks(WEIGHT_GRAD_CHUNK * out_sample))
+        .map(|(x_c, dy_c)| {
+            let mut dw = vec![0.0; g.co * ckk];
+            let mut cols = vec![0.0; ckk * plane];
+            for (x_n, dy_n) in x_c.chunks(in_sample).zip(dy_c.chunks(out_sample)) {
+                im2col(g, x_n, &mut cols);
+                // cols^T [Ho Wo, C k k]: element (i, j) is cols[j * plane + i].
+                gemm_strided(
+                    (g.co, ckk, plane),
+                    &mut dw,
+                    true,
+                    dy_n,
+                    (plane, 1),
+                    &cols,
+                    (1, plane),
+                );
+            }
+            dw
+        })
+        .collect();
+    let mut dw = vec![0.0; g.co * ckk];
+    for p in &partials {
+        for (d, v) in dw.iter_mut().zip(p) {
+            *d += v;
+        }
+    }
+    dw
+}
+
+/// A contiguous f32 copy-free view of a CPU tensor's values (a copy only if it was strided).
+fn contiguous(t: FloatTensor<Flex>) -> FloatTensor<Flex> {
+    assert_eq!(t.dtype(), DType::F32, "gemm_conv: f32 tensors only");
+    t.to_contiguous()
+}
+
+fn values(t: &FloatTensor<Flex>) -> &[f32] {
+    let (start, end) = t
+        .layout()
+        .contiguous_offsets()
+        .expect("gemm_conv: contiguous tensor");
+    &t.storage::<f32>()[start..end]
+}
+
+fn flex<const D: usize>(values: Vec<f32>, shape: [usize; D]) -> FloatTensor<Flex> {
+    FloatTensor::<Flex>::from_data(TensorData::new(values, shape))
+}
+
+fn flex_conv_forward(
+    x: FloatTensor<Flex>,
+    weight: FloatTensor<Flex>,
+    bias: Option<FloatTensor<Flex>>,
+    stride: usize,
+) -> FloatTensor<Flex> {
+    let [n, c, h, w] = x.shape().dims::<4>();
+    let [co, _, k, _] = weight.shape().dims::<4>();
+    let g = ConvGeometry {
+        n,
+        c,
+        h,
+        w,
+        co,
+        k,
+        s: stride,
+    };
+    let (x, weight, bias) = (contiguous(x), contiguous(weight), bias.map(contiguous));
+    let y = conv_forward(&g, values(&x), values(&weight), bias.as_ref().map(values));
+    flex(y, [n, co, g.ho(), g.wo()])
+}
+
+fn flex_conv_input_grad(
+    dy: FloatTensor<Flex>,
+    weight: FloatTensor<Flex>,
+    stride: usize,
+    height: usize,
+    width: usize,
+) -> FloatTensor<Flex> {
+    let [n, co, ho, wo] = dy.shape().dims::<4>();
+    let [_, c, k, _] = weight.shape().dims::<4>();
+    let g = ConvGeometry {
+        n,
+        c,
+        h: height,
+        w: width,
+        co,
+        k,
+        s: stride,
+    };
+    assert_eq!(
+        (g.ho(), g.wo()),
+        (ho, wo),
+        "gemm_conv: gradient and input sizes disagree"
+    );
+    let (dy, weight) = (contiguous(dy), contiguous(weight));
+    flex(
+        conv_input_grad(&g, values(&dy), values(&weight)),
+        [n, c, height, width],
+    )
+}
+
+fn flex_conv_weight_grad(
+    x: FloatTensor<Flex>,
+    dy: FloatTensor<Flex>,
+    kernel: usize,
+    stride: usize,
+) -> FloatTensor<Flex> {
+    let [n, c, h, w] = x.shape().dims::<4>();
+    let [_, co, ho, wo] = dy.shape().dims::<4>();
+    let g = ConvGeometry {
+        n,
+        c,
+        h,
+        w,
+        co,
+        k: kernel,
+        s: stride,
+    };
+    assert_eq!(
+        (g.ho(), g.wo()),
+        (ho, wo),
+        "gemm_conv: gradient and input sizes disagree"
+    );
+    let (x, dy) = (contiguous(x), contiguous(dy));
+    flex(
+        conv_weight_grad(&g, values(&x), values(&dy)),
+        [co, c, kernel, kernel],
+    )
+}
+
+/// GEMM convolutions as a burn backend extension: implemented on burn's CPU backend (`Flex`) and,
+/// with their backward pass, under autodiff.
+#[backend_extension(Flex, Autodiff)]
+pub trait GemmConvBackend: Backend {
+    /// Convolution, `x [N, C, H, W]`, `weight [Co, C, k, k]`, `bias [Co]` -> `[N, Co, Ho, Wo]`.
+    fn gemm_conv2d(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        stride: usize,
+    ) -> FloatTensor<Self>;
+
+    /// Transposed convolution, `x [N, Cin, h, w]`, `weight [Cin, Cout, k, k]`, `bias [Cout]` ->
+    /// `[N, Cout, (h - 1) s + k, (w - 1) s + k]`.
+    fn gemm_conv_transpose2d(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        stride: usize,
+    ) -> FloatTensor<Self>;
+
+    /// Input gradient of [`gemm_conv2d`](Self::gemm_conv2d): `dy [N, Co, Ho, Wo]`,
+    /// `weight [Co, C, k, k]` -> `[N, C, height, width]`. Not differentiable.
+    fn gemm_conv2d_input_grad(
+        dy: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        stride: usize,
+        height: usize,
+        width: usize,
+    ) -> FloatTensor<Self>;
+
+    /// Weight gradient of [`gemm_conv2d`](Self::gemm_conv2d): `x [N, C, H, W]`,
+    /// `dy [N, Co, Ho, Wo]` -> `[Co, C, kernel, kernel]`. Not differentiable.
+    fn gemm_conv2d_weight_grad(
+        x: FloatTensor<Self>,
+        dy: FloatTensor<Self>,
+        kernel: usize,
+        stride: usize,
+    ) -> FloatTensor<Self>;
+}
+
+impl GemmConvBackend for Flex {
+    fn gemm_conv2d(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        stride: usize,
+    ) -> FloatTensor<Self> {
+        flex_conv_forward(x, weight, Some(bias), stride)
+    }
+
+    fn gemm_conv_transpose2d(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        stride: usize,
+    ) -> FloatTensor<Self> {
+        let [_, _, hin, win] = x.shape().dims::<4>();
+        let [_, _, k, _] = weight.shape().dims::<4>();
+        let (h, w) = ((hin - 1) * stride + k, (win - 1) * stride + k);
+        let y = flex_conv_input_grad(x, weight, stride, h, w);
+        let cout = bias.shape().dims::<1>()[0];
+        Flex::float_add(y, Flex::float_reshape(bias, [1, cout, 1, 1].into()))
+    }
+
+    fn gemm_conv2d_input_grad(
+        dy: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        stride: usize,
+        height: usize,
+        width: usize,
+    ) -> FloatTensor<Self> {
+        flex_conv_input_grad(dy, weight, stride, height, width)
+    }
+
+    fn gemm_conv2d_weight_grad(
+        x: FloatTensor<Self>,
+        dy: FloatTensor<Self>,
+        kernel: usize,
+        stride: usize,
+    ) -> FloatTensor<Self> {
+        flex_conv_weight_grad(x, dy, kernel, stride)
+    }
+}
+
+impl<B: Backend + GemmConvBackend, C: CheckpointStrategy> GemmConvBackend for Autodiff<B, C> {
+    fn gemm_conv2d(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        stride: usize,
+    ) -> FloatTensor<Self> {
+        #[derive(Debug)]
+        struct GemmConv2d;
+
+        impl<B: Backend + GemmConvBackend> Backward<B, 3> for GemmConv2d {
+            type State = (NodeId, NodeId, usize);
+
+            fn backward(
+                self,
+                ops: Ops<Self::State, 3>,
+                grads: &mut Gradients,
+                checkpointer: &mut Checkpointer,
+            ) {
+                let [node_x, node_w, node_b] = ops.parents;
+                let grad = grads.consume::<B>(&ops.node);
+                let (x_state, w_state, stride) = ops.state;
+                let x = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(x_state);
+                let w = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(w_state);
+                let [batch, _, h, wd] = x.shape().dims::<4>();
+                let [co, _, k, _] = w.shape().dims::<4>();
+                if let Some(node) = node_x {
+                    let dx = B::gemm_conv2d_input_grad(grad.clone(), w.clone(), stride, h, wd);
+                    grads.register::<B>(node.id, dx);
+                }
+                if let Some(node) = node_w {
+                    let dw = B::gemm_conv2d_weight_grad(x.clone(), grad.clone(), k, stride);
+                    grads.register::<B>(node.id, dw);
+                }
+                if let Some(node) = node_b {
+                    grads.register::<B>(node.id, bias_grad::<B>(grad, batch, co));
+                }
+            }
+        }
+
+        match GemmConv2d
+            .prepare::<C>([x.node(), weight.node(), bias.node()])
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(mut prep) => {
+                let x_state = prep.checkpoint(&x);
+                let w_state = prep.checkpoint(&weight);
+                let out = B::gemm_conv2d(
+                    x.into_primitive(),
+                    weight.into_primitive(),
+                    bias.into_primitive(),
+                    stride,
+                );
+                prep.finish((x_state, w_state, stride), out)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(B::gemm_conv2d(
+                x.into_primitive(),
+                weight.into_primitive(),
+                bias.into_primitive(),
+                stride,
+            )),
+        }
+    }
+
+    fn gemm_conv_transpose2d(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        stride: usize,
+    ) -> FloatTensor<Self> {
+        #[derive(Debug)]
+        struct GemmConvTranspose2d;
+
+        impl<B: Backend + GemmConvBackend> Backward<B, 3> for GemmConvTranspose2d {
+            type State = (NodeId, NodeId, usize);
+
+            fn backward(
+                self,
+                ops: Ops<Self::State, 3>,
+                grads: &mut Gradients,
+                checkpointer: &mut Checkpointer,
+            ) {
+                let [node_x, node_w, node_b] = ops.parents;
+                let grad = grads.consume::<B>(&ops.node);
+                let (x_state, w_state, stride) = ops.state;
+                let x = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(x_state);
+                let w = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(w_state);
+                let [batch, _, _, _] = x.shape().dims::<4>();
+                let [_, cout, k, _] = w.shape().dims::<4>();
+                // The transposed convolution is the input gradient of the convolution with the
+                // same weight read as [Co = Cin, C = Cout, k, k]: its input gradient is that
+                // convolution's forward, and its weight gradient swaps the roles of x and dy.
+                if let Some(node) = node_x {
+                    let cin = w.shape().dims::<4>()[0];
+                    let zero = B::float_zeros([cin].into(), &w.device(), w.dtype().into());
+                    let dx = B::gemm_conv2d(grad.clone(), w.clone(), zero, stride);
+                    grads.register::<B>(node.id, dx);
+                }
+                if let Some(node) = node_w {
+                    let dw = B::gemm_conv2d_weight_grad(grad.clone(), x.clone(), k, stride);
+                    grads.register::<B>(node.id, dw);
+                }
+                if let Some(node) = node_b {
+                    grads.register::<B>(node.id, bias_grad::<B>(grad, batch, cout));
+                }
+            }
+        }
+
+        match GemmConvTranspose2d
+            .prepare::<C>([x.node(), weight.node(), bias.node()])
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(mut prep) => {
+                let x_state = prep.checkpoint(&x);
+                let w_state = prep.checkpoint(&weight);
+                let out = B::gemm_conv_transpose2d(
+                    x.into_primitive(),
+                    weight.into_primitive(),
+                    bias.into_primitive(),
+                    stride,
+                );
+                prep.finish((x_state, w_state, stride), out)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(B::gemm_conv_transpose2d(
+                x.into_primitive(),
+                weight.into_primitive(),
+                bias.into_primitive(),
+                stride,
+            )),
+        }
+    }
+
+    fn gemm_conv2d_input_grad(
+        dy: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        stride: usize,
+        height: usize,
+        width: usize,
+    ) -> FloatTensor<Self> {
+        let out = B::gemm_conv2d_input_grad(
+            dy.into_primitive(),
+            weight.into_primitive(),
+            stride,
+            height,
+            width,
+        );
+        FloatTensor::<Self>::new(out)
+    }
+
+    fn gemm_conv2d_weight_grad(
+        x: FloatTensor<Self>,
+        dy: FloatTensor<Self>,
+        kernel: usize,
+        stride: usize,
+    ) -> FloatTensor<Self> {
+        let out =
+            B::gemm_conv2d_weight_grad(x.into_primitive(), dy.into_primitive(), kernel, stride);
+        FloatTensor::<Self>::new(out)
+    }
+}
+
+/// `sum_{n, h, w} grad` `[Co]` of a `[N, Co, H, W]` gradient, with the backend's own ops.
+fn bias_grad<B: Backend>(grad: FloatTensor<B>, batch: usize, co: usize) -> FloatTensor<B> {
+    let dims = grad.shape().dims::<4>();
+    let rest = batch * dims[2] * dims[3];
+    let swapped = B::float_swap_dims(grad, 0, 1);
+    let flat = B::float_reshape(swapped, [co, rest].into());
+    B::float_reshape(B::float_sum_dim(flat, 1), [co].into())
+}
+
+/// Whether `device` is burn's CPU backend (with or without autodiff), where the GEMM
+/// convolutions are implemented and [`conv2d`] and [`conv_transpose2d`] use them.
+pub fn applies_on(device: &Device) -> bool {
+    matches!(
+        device.clone().inner().as_dispatch(),
+        DispatchDevice::Flex(_)
+    )
+}
+
+/// [`Conv2d`]'s forward: the GEMM convolution where it applies (see the module docs), burn's
+/// otherwise. Same parameters, same result up to the order of floating-point sums.
+///
+/// # Shapes
+/// - `x`: `[N, C, H, W]`; returns `[N, Co, Ho, Wo]`
+pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    let supported = conv.stride[0] == conv.stride[1]
+        && conv.kernel_size[0] == conv.kernel_size[1]
+        && conv.dilation == [1, 1]
+        && conv.groups == 1
+        && matches!(conv.padding, PaddingConfig2d::Valid)
+        && conv.bias.is_some()
+        && x.dtype() == DType::F32
+        && applies_on(&x.device());
+    match (&conv.bias, supported) {
+        (Some(bias), true) => Tensor::from_dispatch(<Dispatch as GemmConvBackend>::gemm_conv2d(
+            x.into_dispatch(),
+            conv.weight.val().into_dispatch(),
+            bias.val().into_dispatch(),
+            conv.stride[0],
+        )),
+        _ => conv.forward(x),
+    }
+}
+
+/// [`ConvTranspose2d`]'s forward: the GEMM transposed convolution where it applies (see the module
+/// docs), burn's otherwise.
+///
+/// # Shapes
+/// - `x`: `[N, Cin, h, w]`; returns `[N, Cout, (h - 1) s + k, (w - 1) s + k]`
+pub fn conv_transpose2d(deconv: &ConvTranspose2d, x: Tensor<4>) -> Tensor<4> {
+    let supported = deconv.stride[0] == deconv.stride[1]
+        && deconv.kernel_size[0] == deconv.kernel_size[1]
+        && deconv.dilation == [1, 1]
+        && deconv.groups == 1
+        && deconv.padding == [0, 0]
+        && deconv.padding_out == [0, 0]
+        && deconv.bias.is_some()
+        && x.dtype() == DType::F32
+        && applies_on(&x.device());
+    match (&deconv.bias, supported) {
+        (Some(bias), true) => {
+            Tensor::from_dispatch(<Dispatch as GemmConvBackend>::gemm_conv_transpose2d(
+                x.into_dispatch(),
+                deconv.weight.val().into_dispatch(),
+                bias.val().into_dispatch(),
+                deconv.stride[0],
+            ))
+        }
+        _ => deconv.forward(x),
+    }
+}
