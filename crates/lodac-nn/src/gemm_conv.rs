@@ -83,22 +83,24 @@ impl ConvGeometry {
     }
 }
 
-/// `cols [C k k, Ho Wo]` of one sample `x [C, H, W]`.
-fn im2col(g: &ConvGeometry, x: &[f32], cols: &mut [f32]) {
+/// The im2col rows of one sample `x [C, H, W]`: row `(c, ki, kj)` of `cols` starts at `row * ld`
+/// and holds the `Ho Wo` values of that kernel offset. `ld >= Ho Wo` lets several samples share one
+/// matrix `[C k k, G Ho Wo]` (the caller passes the slice starting at the sample's column).
+fn im2col(g: &ConvGeometry, x: &[f32], cols: &mut [f32], ld: usize) {
     let (ho, wo) = (g.ho(), g.wo());
-    let plane = ho * wo;
     for c in 0..g.c {
         for ki in 0..g.k {
             for kj in 0..g.k {
-                let row = &mut cols[((c * g.k + ki) * g.k + kj) * plane..][..plane];
+                let row = &mut cols[((c * g.k + ki) * g.k + kj) * ld..][..ho * wo];
                 for oh in 0..ho {
                     let src = &x[(c * g.h + oh * g.s + ki) * g.w + kj..];
                     let dst = &mut row[oh * wo..(oh + 1) * wo];
                     if g.s == 1 {
                         dst.copy_from_slice(&src[..wo]);
                     } else {
-                        for (ow, d) in dst.iter_mut().enumerate() {
-                            *d = src[ow * g.s];
+                        // Iterators, not indices: no bounds check in the inner loop.
+                        for (d, &v) in dst.iter_mut().zip(src.iter().step_by(g.s)) {
+                            *d = v;
                         }
                     }
                 }
@@ -107,18 +109,18 @@ fn im2col(g: &ConvGeometry, x: &[f32], cols: &mut [f32]) {
     }
 }
 
-/// `dx [C, H, W] += col2im(dcols [C k k, Ho Wo])` for one sample (the adjoint of [`im2col`]).
-fn col2im(g: &ConvGeometry, dcols: &[f32], dx: &mut [f32]) {
+/// `dx [C, H, W] += col2im(dcols)` for one sample, the adjoint of [`im2col`] (same `ld`).
+fn col2im(g: &ConvGeometry, dcols: &[f32], ld: usize, dx: &mut [f32]) {
     let (ho, wo) = (g.ho(), g.wo());
-    let plane = ho * wo;
     for c in 0..g.c {
         for ki in 0..g.k {
             for kj in 0..g.k {
-                let row = &dcols[((c * g.k + ki) * g.k + kj) * plane..][..plane];
+                let row = &dcols[((c * g.k + ki) * g.k + kj) * ld..][..ho * wo];
                 for oh in 0..ho {
                     let dst = &mut dx[(c * g.h + oh * g.s + ki) * g.w + kj..];
-                    for (ow, &v) in row[oh * wo..(oh + 1) * wo].iter().enumerate() {
-                        dst[ow * g.s] += v;
+                    let src = &row[oh * wo..(oh + 1) * wo];
+                    for (d, &v) in dst.iter_mut().step_by(g.s).zip(src) {
+                        *d += v;
                     }
                 }
             }
@@ -137,6 +139,7 @@ fn gemm_strided(
     (lhs_rs, lhs_cs): (usize, usize),
     rhs: &[f32],
     (rhs_rs, rhs_cs): (usize, usize),
+    parallelism: gemm::Parallelism,
 ) {
     if m == 0 || n == 0 {
         return;
@@ -174,97 +177,145 @@ fn gemm_strided(
             false,
             false,
             false,
-            gemm::Parallelism::None,
+            parallelism,
         );
     }
 }
 
-/// Samples per partial sum of the weight gradient: fixed, so that the order of the sum, and the
-/// result, do not depend on the number of threads.
-const WEIGHT_GRAD_CHUNK: usize = 8;
+/// Columns per GEMM: samples whose output planes are small (the decoder's first layers: 1 and 25
+/// positions) are grouped into one `[C k k, G Ho Wo]` matrix, so that each GEMM is a matrix
+/// product rather than a matrix-vector one.
+const TARGET_COLUMNS: usize = 256;
 
-/// Convolution forward: `y [N, Co, Ho, Wo] = W cols_n + b` from `x [N, C, H, W]`,
+/// Samples per group (fixed by the shapes alone, so results do not depend on the thread count).
+fn group_size(g: &ConvGeometry) -> usize {
+    TARGET_COLUMNS
+        .div_ceil(g.out_plane().max(1))
+        .clamp(1, g.n.max(1))
+}
+
+/// Parallelism inside each GEMM: rayon when there are fewer groups than threads, else none (the
+/// groups themselves run in parallel).
+fn inner_parallelism(groups: usize) -> gemm::Parallelism {
+    if groups < rayon::current_num_threads() {
+        gemm::Parallelism::Rayon(0)
+    } else {
+        gemm::Parallelism::None
+    }
+}
+
+/// `dst [Co, G P]` from `G` samples `src [G, Co, P]` (the group's gradient as one matrix).
+fn gather_planes(src: &[f32], co: usize, plane: usize, dst: &mut [f32]) {
+    let g = src.len() / (co * plane).max(1);
+    for (j, s_j) in src.chunks(co * plane).enumerate() {
+        for (c, row) in s_j.chunks(plane).enumerate() {
+            dst[c * g * plane + j * plane..][..plane].copy_from_slice(row);
+        }
+    }
+}
+
+/// The inverse of [`gather_planes`]: `dst [G, Co, P]` (plus `bias [Co]`) from `src [Co, G P]`.
+fn scatter_planes(src: &[f32], co: usize, plane: usize, bias: Option<&[f32]>, dst: &mut [f32]) {
+    let g = dst.len() / (co * plane).max(1);
+    for (j, d_j) in dst.chunks_mut(co * plane).enumerate() {
+        for (c, row) in d_j.chunks_mut(plane).enumerate() {
+            let b = bias.map_or(0.0, |b| b[c]);
+            for (d, &v) in row
+                .iter_mut()
+                .zip(&src[c * g * plane + j * plane..][..plane])
+            {
+                *d = v + b;
+            }
+        }
+    }
+}
+
+/// Convolution forward: `y [N, Co, Ho, Wo] = W cols + b` from `x [N, C, H, W]`,
 /// `weight [Co, C, k, k]` and `bias [Co]` (or none).
 pub fn conv_forward(g: &ConvGeometry, x: &[f32], weight: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
-    let (plane, ckk) = (g.out_plane(), g.ckk());
+    let (plane, ckk, gs) = (g.out_plane(), g.ckk(), group_size(g));
     let out_sample = g.co * plane;
+    let par = inner_parallelism(g.n.div_ceil(gs));
     let mut y = vec![0.0; g.n * out_sample];
-    y.par_chunks_mut(out_sample.max(1))
-        .zip(x.par_chunks(g.in_sample().max(1)))
-        .for_each_init(
-            || vec![0.0; ckk * plane],
-            |cols, (y_n, x_n)| {
-                im2col(g, x_n, cols);
-                if let Some(bias) = bias {
-                    for (row, &b) in y_n.chunks_mut(plane).zip(bias) {
-                        row.fill(b);
-                    }
-                }
-                let lhs = (ckk, 1);
-                gemm_strided(
-                    (g.co, plane, ckk),
-                    y_n,
-                    bias.is_some(),
-                    weight,
-                    lhs,
-                    cols,
-                    (plane, 1),
-                );
-            },
-        );
+    y.par_chunks_mut((gs * out_sample).max(1))
+        .zip(x.par_chunks((gs * g.in_sample()).max(1)))
+        .for_each(|(y_g, x_g)| {
+            let cols_ld = y_g.len() / out_sample.max(1) * plane;
+            let mut cols = vec![0.0; ckk * cols_ld];
+            for (j, x_n) in x_g.chunks(g.in_sample().max(1)).enumerate() {
+                im2col(g, x_n, &mut cols[j * plane..], cols_ld);
+            }
+            let mut out = vec![0.0; g.co * cols_ld];
+            let dims = (g.co, cols_ld, ckk);
+            gemm_strided(
+                dims,
+                &mut out,
+                false,
+                weight,
+                (ckk, 1),
+                &cols,
+                (cols_ld, 1),
+                par,
+            );
+            scatter_planes(&out, g.co, plane, bias, y_g);
+        });
     y
 }
 
-/// Convolution input gradient: `dx [N, C, H, W] = col2im(W^T dy_n)` from `dy [N, Co, Ho, Wo]` and
+/// Convolution input gradient: `dx [N, C, H, W] = col2im(W^T dy)` from `dy [N, Co, Ho, Wo]` and
 /// `weight [Co, C, k, k]`. Also the forward of the transposed convolution.
 pub fn conv_input_grad(g: &ConvGeometry, dy: &[f32], weight: &[f32]) -> Vec<f32> {
-    let (plane, ckk) = (g.out_plane(), g.ckk());
+    let (plane, ckk, gs) = (g.out_plane(), g.ckk(), group_size(g));
+    let out_sample = g.co * plane;
+    let par = inner_parallelism(g.n.div_ceil(gs));
     let mut dx = vec![0.0; g.n * g.in_sample()];
-    dx.par_chunks_mut(g.in_sample().max(1))
-        .zip(dy.par_chunks((g.co * plane).max(1)))
-        .for_each_init(
-            || vec![0.0; ckk * plane],
-            |dcols, (dx_n, dy_n)| {
-                // W^T [C k k, Co]: element (i, j) is weight[j * ckk + i].
-                gemm_strided(
-                    (ckk, plane, g.co),
-                    dcols,
-                    false,
-                    weight,
-                    (1, ckk),
-                    dy_n,
-                    (plane, 1),
-                );
-                col2im(g, dcols, dx_n);
-            },
-        );
+    dx.par_chunks_mut((gs * g.in_sample()).max(1))
+        .zip(dy.par_chunks((gs * out_sample).max(1)))
+        .for_each(|(dx_g, dy_g)| {
+            let ld = dy_g.len() / out_sample.max(1) * plane;
+            let mut dy_mat = vec![0.0; g.co * ld];
+            gather_planes(dy_g, g.co, plane, &mut dy_mat);
+            let mut dcols = vec![0.0; ckk * ld];
+            // W^T [C k k, Co]: element (i, j) is weight[j * ckk + i].
+            let dims = (ckk, ld, g.co);
+            gemm_strided(
+                dims,
+                &mut dcols,
+                false,
+                weight,
+                (1, ckk),
+                &dy_mat,
+                (ld, 1),
+                par,
+            );
+            for (j, dx_n) in dx_g.chunks_mut(g.in_sample().max(1)).enumerate() {
+                col2im(g, &dcols[j * plane..], ld, dx_n);
+            }
+        });
     dx
 }
 
-/// Convolution weight gradient: `dW [Co, C, k, k] = sum_n dy_n cols_n^T` from `x [N, C, H, W]` and
-/// `dy [N, Co, Ho, Wo]`.
+/// Convolution weight gradient: `dW [Co, C, k, k] = sum_groups dy_g cols_g^T` from
+/// `x [N, C, H, W]` and `dy [N, Co, Ho, Wo]`, the groups' partial sums added in order.
 pub fn conv_weight_grad(g: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
-    let (plane, ckk) = (g.out_plane(), g.ckk());
-    let (in_sample, out_sample) = (g.in_sample().max(1), (g.co * plane).max(1));
+    let (plane, ckk, gs) = (g.out_plane(), g.ckk(), group_size(g));
+    let out_sample = g.co * plane;
+    let par = inner_parallelism(g.n.div_ceil(gs));
     let partials: Vec<Vec<f32>> = x
-        .par_chunks(WEIGHT_GRAD_CHUNK * in_sample)
-        .zip(dy.par_chunks(WEIGHT_GRAD_CHUNK * out_sample))
-        .map(|(x_c, dy_c)| {
-            let mut dw = vec![0.0; g.co * ckk];
-            let mut cols = vec![0.0; ckk * plane];
-            for (x_n, dy_n) in x_c.chunks(in_sample).zip(dy_c.chunks(out_sample)) {
-                im2col(g, x_n, &mut cols);
-                // cols^T [Ho Wo, C k k]: element (i, j) is cols[j * plane + i].
-                gemm_strided(
-                    (g.co, ckk, plane),
-                    &mut dw,
-                    true,
-                    dy_n,
-                    (plane, 1),
-                    &cols,
-                    (1, plane),
-                );
+        .par_chunks((gs * g.in_sample()).max(1))
+        .zip(dy.par_chunks((gs * out_sample).max(1)))
+        .map(|(x_g, dy_g)| {
+            let ld = dy_g.len() / out_sample.max(1) * plane;
+            let mut cols = vec![0.0; ckk * ld];
+            for (j, x_n) in x_g.chunks(g.in_sample().max(1)).enumerate() {
+                im2col(g, x_n, &mut cols[j * plane..], ld);
             }
+            let mut dy_mat = vec![0.0; g.co * ld];
+            gather_planes(dy_g, g.co, plane, &mut dy_mat);
+            let mut dw = vec![0.0; g.co * ckk];
+            // cols^T [G P, C k k]: element (i, j) is cols[j * ld + i].
+            let dims = (g.co, ckk, ld);
+            gemm_strided(dims, &mut dw, false, &dy_mat, (ld, 1), &cols, (1, ld), par);
             dw
         })
         .collect();

@@ -21,8 +21,10 @@ fn max_rel_diff1(a: Tensor<1>, b: Tensor<1>) -> f32 {
     max_rel_diff(a.reshape([1, 1, 1, -1]), b.reshape([1, 1, 1, -1]))
 }
 
-/// `(n, c, h, co, k, s)` convolutions: the encoder's layers (smaller batch) and odd cases.
-const CONVS: [(usize, usize, usize, usize, usize, usize); 5] = [
+/// `(n, c, h, co, k, s)` convolutions: the encoder's layers (smaller batch) and odd cases, one with
+/// samples grouped into several GEMMs and a partial last group (40 samples of 3 x 3 outputs).
+const CONVS: [(usize, usize, usize, usize, usize, usize); 6] = [
+    (40, 2, 7, 3, 3, 2),
     (3, 3, 64, 16, 4, 2),
     (2, 16, 31, 32, 4, 2),
     (4, 5, 9, 7, 3, 1),
