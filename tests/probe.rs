@@ -15,7 +15,8 @@ fn probes_a_world_model_and_an_agent() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let path = |p: &str| tmp.path().join(p).to_str().expect("utf8").to_string();
     let (data, wm, agent) = (path("data"), path("wm"), path("agent"));
-    common::make_random_dataset(std::path::Path::new(&data), 400, 2);
+    // App. B's stochastic reward, so that `probe bc` reports both rewards.
+    common::make_random_dataset_with(std::path::Path::new(&data), 400, 2, &["--stochastic"]);
     common::train_debug_world_model(&data, &wm);
 
     // Open-loop errors beside the two baselines.
@@ -108,6 +109,20 @@ fn probes_a_world_model_and_an_agent() {
     assert_eq!(report["returns"].as_array().expect("returns").len(), 2);
     assert!(report["fit"]["held_out_mse"].as_f64().is_some());
     assert!(report["summary"]["normalized_mean"].as_f64().is_some());
+    // The penalty only subtracts: on the same episodes the stochastic return is at most the clean one.
+    let clean = report["summary"]["mean"].as_f64().expect("clean mean");
+    let noisy = report["summary_stochastic"]["mean"]
+        .as_f64()
+        .expect("stochastic mean");
+    assert!(
+        noisy <= clean + 1e-9,
+        "stochastic {noisy} above clean {clean}"
+    );
+    assert!(
+        stdout(&out).contains("stochastic reward"),
+        "{}",
+        stdout(&out)
+    );
 
     // The model's reward along an agent's evaluation episodes.
     ok(lodac(&[

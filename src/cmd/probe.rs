@@ -18,7 +18,7 @@ use lodac_eval::report::summarize;
 use lodac_nn::{Tensor, TensorData};
 use serde::Serialize;
 
-use crate::cmd::agent::dataset_env;
+use crate::cmd::agent::{dataset_env, dataset_is_stochastic};
 use crate::cmd::eval::{LoadedAgent, load_agent};
 use crate::cmd::world_model::{TrainedWorldModel, load_with_dataset};
 
@@ -314,7 +314,10 @@ fn bc(args: &BcArgs) -> anyhow::Result<()> {
     let fit_secs = started.elapsed().as_secs_f64();
     let manifest = dataset.manifest().cloned();
     let run_config = crate::config::load_run_config(&args.model.world_model)?;
-    let env = dataset_env(&run_config, manifest.as_ref(), false);
+    // Evaluate on the dataset's reward; with App. B's stochastic reward each episode also carries its
+    // deterministic return, so both are reported (the penalty does not change the trajectory).
+    let stochastic = dataset_is_stochastic(manifest.as_ref());
+    let env = dataset_env(&run_config, manifest.as_ref(), stochastic);
     let reset = episode_seeds(&seeds.child("reset"), args.eval_episodes);
     let mut act = |feat: &[f32], n: usize| policy.act(feat, n);
     let episodes = evaluate_policy(
@@ -325,11 +328,17 @@ fn bc(args: &BcArgs) -> anyhow::Result<()> {
         &mut act,
         &device,
     )?;
-    let returns: Vec<f64> = episodes.iter().map(|e| e.ret).collect();
+    let returns: Vec<f64> = episodes.iter().map(|e| e.ret_clean).collect();
     let reference = manifest
         .as_ref()
         .and_then(|m| m.reference_returns.random.zip(m.reference_returns.expert));
     let summary = summarize(&returns, reference).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let stochastic_returns: Vec<f64> = episodes.iter().map(|e| e.ret).collect();
+    let stochastic_summary = if stochastic {
+        Some(summarize(&stochastic_returns, reference).map_err(|e| anyhow::anyhow!("{e}"))?)
+    } else {
+        None
+    };
     // The dataset's episodes on the same (deterministic) reward as the evaluation: their clean rewards
     // where recorded, else the stored ones.
     let data_returns: Vec<f64> = dataset
@@ -341,11 +350,20 @@ fn bc(args: &BcArgs) -> anyhow::Result<()> {
         })
         .collect();
     let data_summary = summarize(&data_returns, None).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let data_stored_returns: Vec<f64> = dataset
+        .episodes()
+        .iter()
+        .map(|e| e.reward.iter().skip(1).map(|&x| f64::from(x)).sum())
+        .collect();
+    let data_stored = summarize(&data_stored_returns, None).map_err(|e| anyhow::anyhow!("{e}"))?;
     let report = serde_json::json!({
         "world_model": args.model.world_model, "dataset": folder, "seed": args.model.seed,
         "config": config, "fit": fit, "fit_secs": fit_secs,
         "b_latent_transitions": b_latent.len(), "returns": returns, "summary": summary,
         "dataset_clean_return_mean": data_summary.mean,
+        "stochastic_returns": stochastic.then_some(&stochastic_returns),
+        "summary_stochastic": stochastic_summary,
+        "dataset_stochastic_return_mean": stochastic.then_some(data_stored.mean),
     });
     let path = write_json(&args.model.world_model, "bc", &report)?;
     outln!(
@@ -370,6 +388,17 @@ fn bc(args: &BcArgs) -> anyhow::Result<()> {
             .map_or(String::new(), |n| format!(" (normalized {n:.1})")),
         data_summary.mean
     );
+    if let Some(st) = &stochastic_summary {
+        outln!(
+            "  the same episodes on the dataset's stochastic reward (App. B): mean {:.1}, CVaR_0.7 {:.1}{}; \
+             the dataset's episodes: mean {:.1}",
+            st.mean,
+            st.cvar_0_7,
+            st.normalized_mean
+                .map_or(String::new(), |n| format!(" (normalized {n:.1})")),
+            data_stored.mean
+        );
+    }
     outln!("  report {}", path.display());
     Ok(())
 }

@@ -5,7 +5,8 @@
 
 use divan::Bencher;
 use divan::counter::ItemsCount;
-use lodac_algos::sac::{ReplayBuffer, SacConfig, SacLearner};
+use lodac_algos::ReplayBuffer;
+use lodac_algos::sac::{SacConfig, SacLearner};
 use lodac_core::SeedTree;
 use lodac_nn::default_device;
 use rand::RngExt;

@@ -8,7 +8,7 @@
 
 use lodac_nn::{CheckpointError, CheckpointReader, CheckpointWriter};
 
-use crate::sac::HostBatch;
+use lodac_data::HostBatch;
 
 /// One scalar metric of an update: (TensorBoard tag without prefix, value).
 pub type Metric = (&'static str, f32);

@@ -25,11 +25,14 @@ pub mod lompo;
 pub mod offline;
 pub mod probe;
 pub mod sac;
+pub mod shared;
 pub mod world_model;
 
 pub use agent::{LatentAgent, Metric};
 pub use combo::{ComboConfig, ComboLearner};
 pub use lodac::{LodacConfig, LodacLearner};
+pub use lodac_data::{HostBatch, ReplayBuffer};
 pub use lodac_o::{LodacOConfig, LodacOLearner};
 pub use lompo::{LompoConfig, LompoLearner};
-pub use sac::{Batch, HostBatch, ReplayBuffer, SacConfig, SacLearner};
+pub use sac::{SacConfig, SacLearner};
+pub use shared::{Batch, LogScalar};

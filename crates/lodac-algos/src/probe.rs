@@ -25,8 +25,8 @@ use lodac_nn::{
     tensor_to_images,
 };
 
-use crate::sac::ReplayBuffer;
 use crate::world_model::{PairMoments, WmBatch, encode_with_noise, imagine};
+use lodac_data::ReplayBuffer;
 
 /// Posterior features of one episode, on the host.
 struct Filtered {

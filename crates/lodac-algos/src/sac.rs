@@ -2,7 +2,6 @@
 //! automatic temperature) on low-dimensional states, as in CleanRL's `sac_continuous_action.py`.
 //!
 //! - [`config`] — [`SacConfig`], the `[sac]` section.
-//! - [`replay`] — [`ReplayBuffer`] of state transitions, saved as a raw f32 file.
 //! - [`update`] — the networks ([`SacNets`]) and the pure update functions [`update_critic`],
 //!   [`update_actor`], [`update_temperature`].
 //! - [`learner`] — [`SacLearner`]: nets, target, optimizers, the update stream; checkpoints.
@@ -11,18 +10,15 @@
 
 pub mod config;
 pub mod learner;
-pub mod replay;
 pub mod train;
 pub mod update;
 
 pub use config::SacConfig;
 pub use learner::{SacLearner, UpdateMetrics, load_policy, policy_action};
-pub use replay::{HostBatch, ReplayBuffer};
 pub use train::{
     EpisodeFile, MetricSink, PolicyIndex, PolicyIndexEntry, ResumeState, TrainOptions,
     TrainSummary, train,
 };
 pub use update::{
-    ActorMetrics, Batch, CriticMetrics, SacNets, Temperature, update_actor, update_critic,
-    update_temperature,
+    ActorMetrics, CriticMetrics, SacNets, update_actor, update_critic, update_temperature,
 };

@@ -10,12 +10,12 @@ use common::{
     one_step_buffer, rng_lock, stored, tensor2, train, value, widths,
 };
 
+use lodac_algos::LogScalar;
 use lodac_algos::combo::{
     ComboConfig, ComboLearner, CqlBatch, CqlSamples, actor_loss, cql_regularizer, td_target,
     temperature_loss,
 };
 use lodac_algos::lompo::critic_loss;
-use lodac_algos::sac::Temperature;
 use lodac_algos::{Batch, LatentAgent};
 use lodac_core::SeedTree;
 use lodac_nn::{
@@ -86,7 +86,7 @@ fn losses_match_numpy() {
     close_to("gap_sum", value(t.gap_sum()), gap);
 
     let alpha = num(&c["alpha"]);
-    let temperature = Temperature::new(alpha, &device);
+    let temperature = LogScalar::new(alpha, &device);
     let (a_loss, log_prob) = actor_loss(
         &actor,
         &critic,

@@ -25,6 +25,8 @@
 //! - [`Dataset::sample_sequences`], [`Dataset::sample_transitions`]: batches as flat buffers.
 //! - [`calibrate_r_bar`], [`relabel`]: App. B's `r = r_clean - lambda * 1{r_clean > r_bar} * Bernoulli(p0)`.
 //! - [`inspect`], [`validate`]: summaries and the full check of a folder.
+//! - [`ReplayBuffer`]: the ring buffer of transitions every agent samples (SAC's states, the latent
+//!   agents' `B_latent` and `B_synthetic`), with its raw on-disk form.
 
 mod dataset;
 mod episode;
@@ -34,6 +36,7 @@ mod inspect;
 mod manifest;
 mod npz;
 mod relabel;
+mod replay;
 mod sample;
 mod writer;
 
@@ -54,5 +57,6 @@ pub use relabel::{
     Calibration, RelabelStats, StochasticReward, calibrate_r_bar, clean_rewards, fraction_above,
     relabel,
 };
+pub use replay::{HostBatch, ReplayBuffer};
 pub use sample::{SequenceBatch, TransitionBatch};
 pub use writer::{DatasetWriter, episode_file_name, is_partial, partial_dir, write_episode};

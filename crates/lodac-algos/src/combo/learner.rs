@@ -13,8 +13,9 @@ use super::update::{ComboNets, ComboStep, update};
 use crate::agent::AgentState;
 use crate::agent::{LatentAgent, Metric};
 use crate::lompo::learner::rows;
-use crate::sac::update::scalar;
-use crate::sac::{Batch, HostBatch};
+use crate::shared::Batch;
+use crate::shared::scalar;
+use lodac_data::HostBatch;
 
 /// COMBO's learning state: networks, target critics, temperature, three Adam optimizers (PyTorch
 /// defaults, no clipping, as both re-implementations), the update stream (target actions, CQL samples,

@@ -37,7 +37,7 @@ use rand::rngs::ChaCha8Rng;
 
 use super::config::ComboConfig;
 use crate::lompo::update::{critic_loss, twin_mean_rows};
-use crate::sac::{Batch, Temperature};
+use crate::shared::{Batch, LogScalar};
 
 /// The networks of COMBO's agent (SAC's, with ReLU MLPs).
 #[derive(Module, Debug)]
@@ -49,7 +49,7 @@ pub struct ComboNets {
     /// Polyak-averaged copy of `critic` (no gradients).
     pub target_critic: TwinQ,
     /// The SAC temperature.
-    pub temperature: Temperature,
+    pub temperature: LogScalar,
 }
 
 impl ComboNets {
@@ -67,7 +67,7 @@ impl ComboNets {
             actor,
             critic,
             target_critic,
-            temperature: Temperature::new(config.initial_alpha, device),
+            temperature: LogScalar::new(config.initial_alpha, device),
         }
     }
 }
@@ -269,7 +269,7 @@ pub fn actor_loss(
 /// # Shapes
 /// - `log_prob`: `[batch, 1]`; returns `[1]`
 pub fn temperature_loss(
-    temperature: &Temperature,
+    temperature: &LogScalar,
     log_prob: Tensor<2>,
     target_entropy: f32,
 ) -> Tensor<1> {

@@ -13,7 +13,8 @@ use super::update::{
     LodacNets, LodacOptimizers, update_actor, update_critic, update_target, update_temperature,
 };
 use crate::agent::{AgentState, LatentAgent, Metric};
-use crate::sac::{Batch, HostBatch};
+use crate::shared::Batch;
+use lodac_data::HostBatch;
 
 /// Checkpoint names (modules are stored under `agent.<field>`).
 const PREFIX: &str = "agent";

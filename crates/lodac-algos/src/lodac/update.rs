@@ -16,7 +16,7 @@ use super::loss::{
     LN_HALF, actor_objective, cql_gap, cql_penalty, lagrange_loss, quantile_huber_loss,
     risk_weights, td_target,
 };
-use crate::sac::{Batch, Temperature};
+use crate::shared::{Batch, LogScalar};
 
 /// The networks and learned scalars of LODAC.
 #[derive(Module, Debug)]
@@ -28,9 +28,9 @@ pub struct LodacNets {
     /// Polyak-averaged copy of `critic` (no gradients).
     pub target_critic: IqnCritic,
     /// The entropy temperature `beta` (SAC's `alpha`).
-    pub temperature: Temperature,
+    pub temperature: LogScalar,
     /// The CQL Lagrange multiplier `alpha'`, stored as `log alpha'` like the temperature.
-    pub cql_alpha: Temperature,
+    pub cql_alpha: LogScalar,
 }
 
 impl LodacNets {
@@ -50,8 +50,8 @@ impl LodacNets {
             actor,
             critic,
             target_critic,
-            temperature: Temperature::new(config.initial_alpha, device),
-            cql_alpha: Temperature::new(config.cql_alpha.max(f64::MIN_POSITIVE), device),
+            temperature: LogScalar::new(config.initial_alpha, device),
+            cql_alpha: LogScalar::new(config.cql_alpha.max(f64::MIN_POSITIVE), device),
         }
     }
 }

@@ -12,7 +12,8 @@ use super::config::LodacOConfig;
 use super::nets::LodacONets;
 use super::update::{LodacOOptimizers, prior_latent, update_actor, update_critic, update_vae};
 use crate::agent::{AgentState, LatentAgent, Metric};
-use crate::sac::{Batch, HostBatch};
+use crate::shared::Batch;
+use lodac_data::HostBatch;
 
 /// Checkpoint names (modules are stored under `agent.<field>`).
 const PREFIX: &str = "agent";

@@ -9,7 +9,7 @@ use rand::rngs::ChaCha8Rng;
 use super::config::LodacOConfig;
 use super::loss::{actor_loss, critic_loss, fractions_tensor, risk_fractions, vae_loss};
 use super::nets::LodacONets;
-use crate::sac::Batch;
+use crate::shared::Batch;
 
 /// One Adam per trained module.
 pub struct LodacOOptimizers {

@@ -11,8 +11,9 @@ use rand::rngs::ChaCha8Rng;
 use super::config::LompoConfig;
 use super::update::{LompoNets, update};
 use crate::agent::{AgentState, LatentAgent, Metric};
-use crate::sac::update::scalar;
-use crate::sac::{Batch, HostBatch};
+use crate::shared::Batch;
+use crate::shared::scalar;
+use lodac_data::HostBatch;
 
 /// `[n, cols]` on `device` from row-major host data.
 ///

@@ -22,7 +22,7 @@ use lodac_nn::{
 };
 
 use super::config::LompoConfig;
-use crate::sac::Batch;
+use crate::shared::Batch;
 
 /// LOMPO's deterministic actor `mu(z) = tanh(MLP(z))` (ELU MLP; `ActorNetwork`, models.py:236-250).
 /// Parameters `net.*`.

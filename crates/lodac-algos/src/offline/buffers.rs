@@ -8,8 +8,8 @@ use lodac_core::SeedTree;
 use lodac_data::{Dataset, Episode};
 use lodac_nn::{Device, Tensor, TensorData, WorldModel, standard_normal};
 
-use crate::sac::ReplayBuffer;
 use crate::world_model::{Rollout, WmBatch, encode_with_noise, imagine};
+use lodac_data::ReplayBuffer;
 
 /// Episodes of `B` equal-length sequences for [`encode_with_noise`].
 fn episodes_batch(episodes: &[&Episode]) -> WmBatch {

@@ -32,7 +32,8 @@ use super::buffers::{RolloutPolicy, latent_buffer, push_rollout, synthetic_rollo
 use super::config::OfflineConfig;
 use super::evaluate::evaluate_policy;
 use crate::agent::LatentAgent;
-use crate::sac::{MetricSink, ReplayBuffer};
+use crate::sac::MetricSink;
+use lodac_data::ReplayBuffer;
 
 /// What to train.
 pub struct OfflineRun<'a> {

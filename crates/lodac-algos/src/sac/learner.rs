@@ -10,8 +10,9 @@ use lodac_nn::{
 use rand::rngs::ChaCha8Rng;
 
 use super::config::SacConfig;
-use super::replay::ReplayBuffer;
-use super::update::{Batch, SacNets, scalar, update_actor, update_critic, update_temperature};
+use super::update::{SacNets, update_actor, update_critic, update_temperature};
+use crate::shared::{Batch, scalar};
+use lodac_data::ReplayBuffer;
 
 /// Host values of one gradient update (for logging and the NaN check).
 #[derive(Clone, Copy, Debug, PartialEq)]

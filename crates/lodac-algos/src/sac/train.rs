@@ -47,7 +47,7 @@ use serde::{Deserialize, Serialize};
 
 use super::config::SacConfig;
 use super::learner::{SacLearner, policy_action};
-use super::replay::ReplayBuffer;
+use lodac_data::ReplayBuffer;
 
 /// Where metrics go ([`lodac_log::Metrics`](https://docs.rs) in the binary, a vector in tests).
 pub trait MetricSink {

@@ -13,40 +13,15 @@
 //! CleanRL draws a second sample, which only changes the noise). The target `y` is detached; only the
 //! optimizer's own module is updated by each step (see [`lodac_nn::Adam::step`]).
 
-use lodac_nn::burn::module::Param;
 use lodac_nn::{
-    Adam, Device, Module, TanhGaussianActor, TanhGaussianConfig, Tensor, TensorData, TwinQ,
-    TwinQConfig, normal_tensor, polyak_update, target_network,
+    Adam, Device, Module, TanhGaussianActor, TanhGaussianConfig, Tensor, TwinQ, TwinQConfig,
+    normal_tensor, polyak_update, target_network,
 };
 use rand::rngs::ChaCha8Rng;
 
 use super::config::SacConfig;
-use super::replay::HostBatch;
+use crate::shared::{Batch, LogScalar};
 use lodac_nn::burn;
-
-/// The learned temperature, `alpha = exp(log_alpha)`. Parameter `log_alpha` `[1]`.
-#[derive(Module, Debug)]
-pub struct Temperature {
-    /// `ln(alpha)`.
-    pub log_alpha: Param<Tensor<1>>,
-}
-
-impl Temperature {
-    /// A temperature starting at `alpha`.
-    pub fn new(alpha: f64, device: &Device) -> Self {
-        Self {
-            log_alpha: Param::from_tensor(Tensor::from_floats([alpha.ln() as f32], device)),
-        }
-    }
-
-    /// `exp(log_alpha)`, detached.
-    ///
-    /// # Shapes
-    /// - returns: `[1]`
-    pub fn alpha(&self) -> Tensor<1> {
-        self.log_alpha.val().exp().detach()
-    }
-}
 
 /// The networks of SAC.
 #[derive(Module, Debug)]
@@ -58,7 +33,7 @@ pub struct SacNets {
     /// Polyak-averaged copy of `critic` (no gradients).
     pub target_critic: TwinQ,
     /// The temperature.
-    pub temperature: Temperature,
+    pub temperature: LogScalar,
 }
 
 impl SacNets {
@@ -74,51 +49,8 @@ impl SacNets {
             actor,
             critic,
             target_critic,
-            temperature: Temperature::new(config.initial_alpha, device),
+            temperature: LogScalar::new(config.initial_alpha, device),
         }
-    }
-}
-
-/// A batch of transitions on the device.
-#[derive(Clone, Debug)]
-pub struct Batch {
-    /// `[batch, obs_dim]`.
-    pub obs: Tensor<2>,
-    /// `[batch, |A|]`.
-    pub actions: Tensor<2>,
-    /// `[batch, 1]`.
-    pub rewards: Tensor<2>,
-    /// `[batch, obs_dim]`.
-    pub next_obs: Tensor<2>,
-    /// `[batch, 1]`: `1 - terminal` (1 after a truncation: bootstrap).
-    pub not_done: Tensor<2>,
-}
-
-impl Batch {
-    /// Upload a host batch.
-    pub fn from_host(b: &HostBatch, obs_dim: usize, action_dim: usize, device: &Device) -> Self {
-        let n = b.rewards.len();
-        let t = |data: &[f32], cols: usize| {
-            Tensor::<2>::from_data(TensorData::new(data.to_vec(), [n, cols]), device)
-        };
-        let not_done: Vec<f32> = b.terminals.iter().map(|t| 1.0 - t).collect();
-        Self {
-            obs: t(&b.obs, obs_dim),
-            actions: t(&b.actions, action_dim),
-            rewards: t(&b.rewards, 1),
-            next_obs: t(&b.next_obs, obs_dim),
-            not_done: t(&not_done, 1),
-        }
-    }
-
-    /// Rows.
-    pub fn len(&self) -> usize {
-        self.obs.dims()[0]
-    }
-
-    /// Whether there are no rows.
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
     }
 }
 
@@ -144,11 +76,6 @@ pub struct ActorMetrics {
     pub entropy: Tensor<1>,
     /// `log pi(a~|s)` of the step's samples, detached, `[batch, 1]` (input of [`update_temperature`]).
     pub log_prob: Tensor<2>,
-}
-
-/// Read a one-element tensor.
-pub fn scalar(t: &Tensor<1>) -> f32 {
-    t.clone().into_scalar::<f32>()
 }
 
 /// One critic step (see the module docs), then the Polyak update of the target with `tau`. Draws the

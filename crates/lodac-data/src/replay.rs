@@ -1,4 +1,5 @@
-//! The replay buffer of state transitions, with a compact on-disk form.
+//! The replay buffer of transitions (SAC's states, the latent agents' `B_latent` and `B_synthetic`),
+//! with a compact on-disk form.
 
 use std::io::{BufWriter, Read, Write};
 use std::path::Path;

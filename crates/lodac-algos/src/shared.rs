@@ -1,0 +1,84 @@
+//! The building blocks every algorithm uses (DESIGN.md section 11): the device batch of transitions,
+//! the learned log-scalar (SAC's temperature, LODAC's temperature and CQL Lagrange multiplier,
+//! COMBO's temperature), and reading one-element tensors. The host-side replay buffer is
+//! [`lodac_data::ReplayBuffer`]. No algorithm module imports another's; what two of them share lives
+//! here.
+
+use lodac_data::HostBatch;
+use lodac_nn::burn;
+use lodac_nn::burn::module::Param;
+use lodac_nn::{Device, Module, Tensor, TensorData};
+
+/// A learned positive scalar `exp(log_alpha)`: a temperature or a Lagrange multiplier, learned in
+/// log space so that it stays positive. Parameter `log_alpha` `[1]` (the name the checkpoints
+/// store, for every use).
+#[derive(Module, Debug)]
+pub struct LogScalar {
+    /// `ln` of the value.
+    pub log_alpha: Param<Tensor<1>>,
+}
+
+impl LogScalar {
+    /// A scalar starting at `value` (> 0).
+    pub fn new(value: f64, device: &Device) -> Self {
+        Self {
+            log_alpha: Param::from_tensor(Tensor::from_floats([value.ln() as f32], device)),
+        }
+    }
+
+    /// `exp(log_alpha)`, detached.
+    ///
+    /// # Shapes
+    /// - returns: `[1]`
+    pub fn alpha(&self) -> Tensor<1> {
+        self.log_alpha.val().exp().detach()
+    }
+}
+
+/// A batch of transitions on the device.
+#[derive(Clone, Debug)]
+pub struct Batch {
+    /// `[batch, obs_dim]`.
+    pub obs: Tensor<2>,
+    /// `[batch, |A|]`.
+    pub actions: Tensor<2>,
+    /// `[batch, 1]`.
+    pub rewards: Tensor<2>,
+    /// `[batch, obs_dim]`.
+    pub next_obs: Tensor<2>,
+    /// `[batch, 1]`: `1 - terminal` (1 after a truncation: bootstrap).
+    pub not_done: Tensor<2>,
+}
+
+impl Batch {
+    /// Upload a host batch.
+    pub fn from_host(b: &HostBatch, obs_dim: usize, action_dim: usize, device: &Device) -> Self {
+        let n = b.rewards.len();
+        let t = |data: &[f32], cols: usize| {
+            Tensor::<2>::from_data(TensorData::new(data.to_vec(), [n, cols]), device)
+        };
+        let not_done: Vec<f32> = b.terminals.iter().map(|t| 1.0 - t).collect();
+        Self {
+            obs: t(&b.obs, obs_dim),
+            actions: t(&b.actions, action_dim),
+            rewards: t(&b.rewards, 1),
+            next_obs: t(&b.next_obs, obs_dim),
+            not_done: t(&not_done, 1),
+        }
+    }
+
+    /// Rows.
+    pub fn len(&self) -> usize {
+        self.obs.dims()[0]
+    }
+
+    /// Whether there are no rows.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// Read a one-element tensor.
+pub fn scalar(t: &Tensor<1>) -> f32 {
+    t.clone().into_scalar::<f32>()
+}
