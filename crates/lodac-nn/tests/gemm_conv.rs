@@ -8,8 +8,8 @@ use lodac_nn::gemm_conv::{applies_on, conv_transpose2d, conv2d};
 use lodac_nn::{Distribution, Tensor, default_device, seed};
 
 fn max_rel_diff(a: Tensor<4>, b: Tensor<4>) -> f32 {
-    let a = a.into_data().try_to_vec::<f32>().unwrap();
-    let b = b.into_data().try_to_vec::<f32>().unwrap();
+    let a = a.into_data().try_to_vec::<f32>().expect("f32 values");
+    let b = b.into_data().try_to_vec::<f32>().expect("f32 values");
     assert_eq!(a.len(), b.len());
     let scale = b.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
     a.iter()
