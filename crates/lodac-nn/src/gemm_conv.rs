@@ -552,29 +552,7 @@ impl<B: Backend + GemmConvBackend, C: CheckpointStrategy> GemmConvBackend for Au
             }
         }
 
-        match GemmConv2d
-            .prepare::<C>([x.node(), weight.node(), bias.node()])
-            .compute_bound()
-            .stateful()
-        {
-            OpsKind::Tracked(mut prep) => {
-                let x_state = prep.checkpoint(&x);
-                let w_state = prep.checkpoint(&weight);
-                let out = B::gemm_conv2d(
-                    x.into_primitive(),
-                    weight.into_primitive(),
-                    bias.into_primitive(),
-                    stride,
-                );
-                prep.finish((x_state, w_state, stride), out)
-            }
-            OpsKind::UnTracked(prep) => prep.finish(B::gemm_conv2d(
-                x.into_primitive(),
-                weight.into_primitive(),
-                bias.into_primitive(),
-                stride,
-            )),
-        }
+        record::<B, C, _>(GemmConv2d, (x, weight, bias), stride, B::gemm_conv2d)
     }
 
     fn gemm_conv_transpose2d(
@@ -621,29 +599,12 @@ impl<B: Backend + GemmConvBackend, C: CheckpointStrategy> GemmConvBackend for Au
             }
         }
 
-        match GemmConvTranspose2d
-            .prepare::<C>([x.node(), weight.node(), bias.node()])
-            .compute_bound()
-            .stateful()
-        {
-            OpsKind::Tracked(mut prep) => {
-                let x_state = prep.checkpoint(&x);
-                let w_state = prep.checkpoint(&weight);
-                let out = B::gemm_conv_transpose2d(
-                    x.into_primitive(),
-                    weight.into_primitive(),
-                    bias.into_primitive(),
-                    stride,
-                );
-                prep.finish((x_state, w_state, stride), out)
-            }
-            OpsKind::UnTracked(prep) => prep.finish(B::gemm_conv_transpose2d(
-                x.into_primitive(),
-                weight.into_primitive(),
-                bias.into_primitive(),
-                stride,
-            )),
-        }
+        record::<B, C, _>(
+            GemmConvTranspose2d,
+            (x, weight, bias),
+            stride,
+            B::gemm_conv_transpose2d,
+        )
     }
 
     fn gemm_conv2d_input_grad(
@@ -672,6 +633,51 @@ impl<B: Backend + GemmConvBackend, C: CheckpointStrategy> GemmConvBackend for Au
         let out =
             B::gemm_conv2d_weight_grad(x.into_primitive(), dy.into_primitive(), kernel, stride);
         FloatTensor::<Self>::new(out)
+    }
+}
+
+/// `(x, weight, bias)` of a convolution under autodiff.
+type Inputs<B, C> = (
+    FloatTensor<Autodiff<B, C>>,
+    FloatTensor<Autodiff<B, C>>,
+    FloatTensor<Autodiff<B, C>>,
+);
+
+/// The inner backend's `forward` on the three inputs and, when any of them tracks gradients, `op`
+/// recorded with the checkpointed `x` and `weight` and the stride as its state.
+fn record<B, C, Op>(
+    op: Op,
+    (x, weight, bias): Inputs<B, C>,
+    stride: usize,
+    forward: fn(FloatTensor<B>, FloatTensor<B>, FloatTensor<B>, usize) -> FloatTensor<B>,
+) -> FloatTensor<Autodiff<B, C>>
+where
+    B: Backend,
+    C: CheckpointStrategy,
+    Op: Backward<B, 3, State = (NodeId, NodeId, usize)>,
+{
+    match op
+        .prepare::<C>([x.node(), weight.node(), bias.node()])
+        .compute_bound()
+        .stateful()
+    {
+        OpsKind::Tracked(mut prep) => {
+            let x_state = prep.checkpoint(&x);
+            let w_state = prep.checkpoint(&weight);
+            let out = forward(
+                x.into_primitive(),
+                weight.into_primitive(),
+                bias.into_primitive(),
+                stride,
+            );
+            prep.finish((x_state, w_state, stride), out)
+        }
+        OpsKind::UnTracked(prep) => prep.finish(forward(
+            x.into_primitive(),
+            weight.into_primitive(),
+            bias.into_primitive(),
+            stride,
+        )),
     }
 }
 
