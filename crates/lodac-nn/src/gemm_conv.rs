@@ -643,13 +643,16 @@ type Inputs<B, C> = (
     FloatTensor<Autodiff<B, C>>,
 );
 
+/// A forward operation of [`GemmConvBackend`] on `(x, weight, bias, stride)`.
+type ConvForward<B> = fn(FloatTensor<B>, FloatTensor<B>, FloatTensor<B>, usize) -> FloatTensor<B>;
+
 /// The inner backend's `forward` on the three inputs and, when any of them tracks gradients, `op`
 /// recorded with the checkpointed `x` and `weight` and the stride as its state.
 fn record<B, C, Op>(
     op: Op,
     (x, weight, bias): Inputs<B, C>,
     stride: usize,
-    forward: fn(FloatTensor<B>, FloatTensor<B>, FloatTensor<B>, usize) -> FloatTensor<B>,
+    forward: ConvForward<B>,
 ) -> FloatTensor<Autodiff<B, C>>
 where
     B: Backend,
