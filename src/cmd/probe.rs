@@ -344,18 +344,10 @@ fn bc(args: &BcArgs) -> anyhow::Result<()> {
     let data_returns: Vec<f64> = dataset
         .episodes()
         .iter()
-        .map(|e| {
-            let r = e.reward_clean.as_ref().unwrap_or(&e.reward);
-            r.iter().skip(1).map(|&x| f64::from(x)).sum()
-        })
+        .map(|e| e.clean_return().unwrap_or_else(|| e.episode_return()))
         .collect();
     let data_summary = summarize(&data_returns, None).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let data_stored_returns: Vec<f64> = dataset
-        .episodes()
-        .iter()
-        .map(|e| e.reward.iter().skip(1).map(|&x| f64::from(x)).sum())
-        .collect();
-    let data_stored = summarize(&data_stored_returns, None).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let data_stored = summarize(&dataset.returns(), None).map_err(|e| anyhow::anyhow!("{e}"))?;
     let report = serde_json::json!({
         "world_model": args.model.world_model, "dataset": folder, "seed": args.model.seed,
         "config": config, "fit": fit, "fit_secs": fit_secs,

@@ -1,8 +1,8 @@
 //! The building blocks every algorithm uses (DESIGN.md section 11): the device batch of transitions,
 //! the learned log-scalar (SAC's temperature, LODAC's temperature and CQL Lagrange multiplier,
 //! COMBO's temperature), and reading one-element tensors. The host-side replay buffer is
-//! [`lodac_data::ReplayBuffer`]. No algorithm module imports another's; what two of them share lives
-//! here.
+//! [`lodac_data::ReplayBuffer`]. What two algorithms share belongs here rather than in either of
+//! them (COMBO still borrows LOMPO's critic helpers and LODAC-O LODAC's losses: issue #17).
 
 use lodac_data::HostBatch;
 use lodac_nn::burn;

@@ -4,8 +4,9 @@
 //! kernel, and every transposed convolution (the decoder, and every convolution's input gradient)
 //! as one small GEMM per sample followed by a scalar col2im loop. Measured on the `cpu` world
 //! model's shapes (256 frames of 64x64, depth 16; docs/performance.md), the convolutions were
-//! nearly all of a training step, at 2-5 GFLOP/s. Here every convolution, forward and backward, is
-//! one GEMM per sample on an im2col matrix, the layout of Caffe's and PyTorch's CPU convolutions:
+//! nearly all of a training step, at 2-22 GFLOP/s. Here every convolution, forward and backward, is
+//! one GEMM per group of samples on an im2col matrix, the layout of Caffe's and PyTorch's CPU
+//! convolutions:
 //!
 //! ```text
 //! cols[(c, ki, kj), (oh, ow)] = x[c, oh * s + ki, ow * s + kj]       (im2col, [C k k, Ho Wo])
@@ -20,9 +21,10 @@
 //! padding, no dilation, one group, f32; [`conv2d`] and [`conv_transpose2d`] fall back to burn's
 //! own operations for anything else, and on any backend but burn's CPU backend.
 //!
-//! Samples run in parallel (rayon); each result is computed by one thread in a fixed order, and the
-//! weight gradient sums fixed chunks of samples in order, so results do not depend on the number of
-//! threads.
+//! A group is one sample, or several whose output planes are small (see [`group_size`]: fixed by
+//! the shapes alone). Groups run in parallel (rayon); each result is computed in a fixed order, and
+//! the weight gradient adds the groups' partial sums in order, so results do not depend on the
+//! number of threads.
 
 use burn::backend::autodiff::Autodiff;
 use burn::backend::autodiff::NodeId;
@@ -128,13 +130,12 @@ fn col2im(g: &ConvGeometry, dcols: &[f32], ld: usize, dx: &mut [f32]) {
     }
 }
 
-/// `dst [m, n] = (accumulate ? dst : 0) + lhs [m, k] rhs [k, n]` on this thread, each operand
-/// given by its (row, column) strides.
-#[allow(unsafe_code, clippy::too_many_arguments)]
+/// `dst [m, n] = lhs [m, k] rhs [k, n]`, each operand given by its (row, column) strides, with
+/// `parallelism` inside the product.
+#[allow(unsafe_code)]
 fn gemm_strided(
     (m, n, k): (usize, usize, usize),
     dst: &mut [f32],
-    accumulate: bool,
     lhs: &[f32],
     (lhs_rs, lhs_cs): (usize, usize),
     rhs: &[f32],
@@ -165,14 +166,14 @@ fn gemm_strided(
             dst.as_mut_ptr(),
             1,
             n as isize,
-            accumulate,
+            false,
             lhs.as_ptr(),
             lhs_cs as isize,
             lhs_rs as isize,
             rhs.as_ptr(),
             rhs_cs as isize,
             rhs_rs as isize,
-            1.0,
+            0.0,
             1.0,
             false,
             false,
@@ -230,34 +231,40 @@ fn scatter_planes(src: &[f32], co: usize, plane: usize, bias: Option<&[f32]>, ds
     }
 }
 
+/// The im2col matrix `[C k k, G Ho Wo]` of a group of samples `x_g [G, C, H, W]`, and its row
+/// stride `G Ho Wo`.
+fn group_im2col(g: &ConvGeometry, x_g: &[f32]) -> (Vec<f32>, usize) {
+    let plane = g.out_plane();
+    let ld = x_g.len() / g.in_sample().max(1) * plane;
+    let mut cols = vec![0.0; g.ckk() * ld];
+    for (j, x_n) in x_g.chunks(g.in_sample().max(1)).enumerate() {
+        im2col(g, x_n, &mut cols[j * plane..], ld);
+    }
+    (cols, ld)
+}
+
+/// The gradient of a group `dy_g [G, Co, Ho, Wo]` as one matrix `[Co, G Ho Wo]`.
+fn group_planes(g: &ConvGeometry, dy_g: &[f32], ld: usize) -> Vec<f32> {
+    let mut dy_mat = vec![0.0; g.co * ld];
+    gather_planes(dy_g, g.co, g.out_plane(), &mut dy_mat);
+    dy_mat
+}
+
 /// Convolution forward: `y [N, Co, Ho, Wo] = W cols + b` from `x [N, C, H, W]`,
 /// `weight [Co, C, k, k]` and `bias [Co]` (or none).
 pub fn conv_forward(g: &ConvGeometry, x: &[f32], weight: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
-    let (plane, ckk, gs) = (g.out_plane(), g.ckk(), group_size(g));
-    let out_sample = g.co * plane;
+    let (ckk, gs) = (g.ckk(), group_size(g));
+    let out_sample = g.co * g.out_plane();
     let par = inner_parallelism(g.n.div_ceil(gs));
     let mut y = vec![0.0; g.n * out_sample];
     y.par_chunks_mut((gs * out_sample).max(1))
         .zip(x.par_chunks((gs * g.in_sample()).max(1)))
         .for_each(|(y_g, x_g)| {
-            let cols_ld = y_g.len() / out_sample.max(1) * plane;
-            let mut cols = vec![0.0; ckk * cols_ld];
-            for (j, x_n) in x_g.chunks(g.in_sample().max(1)).enumerate() {
-                im2col(g, x_n, &mut cols[j * plane..], cols_ld);
-            }
-            let mut out = vec![0.0; g.co * cols_ld];
-            let dims = (g.co, cols_ld, ckk);
-            gemm_strided(
-                dims,
-                &mut out,
-                false,
-                weight,
-                (ckk, 1),
-                &cols,
-                (cols_ld, 1),
-                par,
-            );
-            scatter_planes(&out, g.co, plane, bias, y_g);
+            let (cols, ld) = group_im2col(g, x_g);
+            let mut out = vec![0.0; g.co * ld];
+            let dims = (g.co, ld, ckk);
+            gemm_strided(dims, &mut out, weight, (ckk, 1), &cols, (ld, 1), par);
+            scatter_planes(&out, g.co, g.out_plane(), bias, y_g);
         });
     y
 }
@@ -266,28 +273,17 @@ pub fn conv_forward(g: &ConvGeometry, x: &[f32], weight: &[f32], bias: Option<&[
 /// `weight [Co, C, k, k]`. Also the forward of the transposed convolution.
 pub fn conv_input_grad(g: &ConvGeometry, dy: &[f32], weight: &[f32]) -> Vec<f32> {
     let (plane, ckk, gs) = (g.out_plane(), g.ckk(), group_size(g));
-    let out_sample = g.co * plane;
     let par = inner_parallelism(g.n.div_ceil(gs));
     let mut dx = vec![0.0; g.n * g.in_sample()];
     dx.par_chunks_mut((gs * g.in_sample()).max(1))
-        .zip(dy.par_chunks((gs * out_sample).max(1)))
+        .zip(dy.par_chunks((gs * g.co * plane).max(1)))
         .for_each(|(dx_g, dy_g)| {
-            let ld = dy_g.len() / out_sample.max(1) * plane;
-            let mut dy_mat = vec![0.0; g.co * ld];
-            gather_planes(dy_g, g.co, plane, &mut dy_mat);
+            let ld = dx_g.len() / g.in_sample().max(1) * plane;
+            let dy_mat = group_planes(g, dy_g, ld);
             let mut dcols = vec![0.0; ckk * ld];
             // W^T [C k k, Co]: element (i, j) is weight[j * ckk + i].
             let dims = (ckk, ld, g.co);
-            gemm_strided(
-                dims,
-                &mut dcols,
-                false,
-                weight,
-                (1, ckk),
-                &dy_mat,
-                (ld, 1),
-                par,
-            );
+            gemm_strided(dims, &mut dcols, weight, (1, ckk), &dy_mat, (ld, 1), par);
             for (j, dx_n) in dx_g.chunks_mut(g.in_sample().max(1)).enumerate() {
                 col2im(g, &dcols[j * plane..], ld, dx_n);
             }
@@ -298,24 +294,25 @@ pub fn conv_input_grad(g: &ConvGeometry, dy: &[f32], weight: &[f32]) -> Vec<f32>
 /// Convolution weight gradient: `dW [Co, C, k, k] = sum_groups dy_g cols_g^T` from
 /// `x [N, C, H, W]` and `dy [N, Co, Ho, Wo]`, the groups' partial sums added in order.
 pub fn conv_weight_grad(g: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
-    let (plane, ckk, gs) = (g.out_plane(), g.ckk(), group_size(g));
-    let out_sample = g.co * plane;
+    let (ckk, gs) = (g.ckk(), group_size(g));
     let par = inner_parallelism(g.n.div_ceil(gs));
     let partials: Vec<Vec<f32>> = x
         .par_chunks((gs * g.in_sample()).max(1))
-        .zip(dy.par_chunks((gs * out_sample).max(1)))
+        .zip(dy.par_chunks((gs * g.co * g.out_plane()).max(1)))
         .map(|(x_g, dy_g)| {
-            let ld = dy_g.len() / out_sample.max(1) * plane;
-            let mut cols = vec![0.0; ckk * ld];
-            for (j, x_n) in x_g.chunks(g.in_sample().max(1)).enumerate() {
-                im2col(g, x_n, &mut cols[j * plane..], ld);
-            }
-            let mut dy_mat = vec![0.0; g.co * ld];
-            gather_planes(dy_g, g.co, plane, &mut dy_mat);
+            let (cols, ld) = group_im2col(g, x_g);
+            let dy_mat = group_planes(g, dy_g, ld);
             let mut dw = vec![0.0; g.co * ckk];
             // cols^T [G P, C k k]: element (i, j) is cols[j * ld + i].
-            let dims = (g.co, ckk, ld);
-            gemm_strided(dims, &mut dw, false, &dy_mat, (ld, 1), &cols, (1, ld), par);
+            gemm_strided(
+                (g.co, ckk, ld),
+                &mut dw,
+                &dy_mat,
+                (ld, 1),
+                &cols,
+                (1, ld),
+                par,
+            );
             dw
         })
         .collect();
@@ -512,6 +509,57 @@ impl GemmConvBackend for Flex {
     }
 }
 
+/// The backward pass of both GEMM convolutions. State: the checkpointed `x` and `weight`, and the
+/// stride.
+#[derive(Debug)]
+struct GemmConvBackward {
+    /// A transposed convolution (else a convolution).
+    transposed: bool,
+}
+
+impl<B: Backend + GemmConvBackend> Backward<B, 3> for GemmConvBackward {
+    type State = (NodeId, NodeId, usize);
+
+    fn backward(
+        self,
+        ops: Ops<Self::State, 3>,
+        grads: &mut Gradients,
+        checkpointer: &mut Checkpointer,
+    ) {
+        let [node_x, node_w, node_b] = ops.parents;
+        let grad = grads.consume::<B>(&ops.node);
+        let (x_state, w_state, stride) = ops.state;
+        let x = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(x_state);
+        let w = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(w_state);
+        let [batch, _, h, wd] = x.shape().dims::<4>();
+        let [w0, w1, k, _] = w.shape().dims::<4>();
+        // A convolution's weight is [Co, C, k, k]; a transposed one's is [Cin, Cout, k, k] and it is
+        // the input gradient of the convolution with that weight: its input gradient is that
+        // convolution's forward, and its weight gradient swaps the roles of x and dy.
+        if let Some(node) = node_x {
+            let dx = if self.transposed {
+                let zero = B::float_zeros([w0].into(), &w.device(), w.dtype().into());
+                B::gemm_conv2d(grad.clone(), w.clone(), zero, stride)
+            } else {
+                B::gemm_conv2d_input_grad(grad.clone(), w.clone(), stride, h, wd)
+            };
+            grads.register::<B>(node.id, dx);
+        }
+        if let Some(node) = node_w {
+            let dw = if self.transposed {
+                B::gemm_conv2d_weight_grad(grad.clone(), x.clone(), k, stride)
+            } else {
+                B::gemm_conv2d_weight_grad(x.clone(), grad.clone(), k, stride)
+            };
+            grads.register::<B>(node.id, dw);
+        }
+        if let Some(node) = node_b {
+            let channels = if self.transposed { w1 } else { w0 };
+            grads.register::<B>(node.id, bias_grad::<B>(grad, batch, channels));
+        }
+    }
+}
+
 impl<B: Backend + GemmConvBackend, C: CheckpointStrategy> GemmConvBackend for Autodiff<B, C> {
     fn gemm_conv2d(
         x: FloatTensor<Self>,
@@ -519,40 +567,7 @@ impl<B: Backend + GemmConvBackend, C: CheckpointStrategy> GemmConvBackend for Au
         bias: FloatTensor<Self>,
         stride: usize,
     ) -> FloatTensor<Self> {
-        #[derive(Debug)]
-        struct GemmConv2d;
-
-        impl<B: Backend + GemmConvBackend> Backward<B, 3> for GemmConv2d {
-            type State = (NodeId, NodeId, usize);
-
-            fn backward(
-                self,
-                ops: Ops<Self::State, 3>,
-                grads: &mut Gradients,
-                checkpointer: &mut Checkpointer,
-            ) {
-                let [node_x, node_w, node_b] = ops.parents;
-                let grad = grads.consume::<B>(&ops.node);
-                let (x_state, w_state, stride) = ops.state;
-                let x = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(x_state);
-                let w = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(w_state);
-                let [batch, _, h, wd] = x.shape().dims::<4>();
-                let [co, _, k, _] = w.shape().dims::<4>();
-                if let Some(node) = node_x {
-                    let dx = B::gemm_conv2d_input_grad(grad.clone(), w.clone(), stride, h, wd);
-                    grads.register::<B>(node.id, dx);
-                }
-                if let Some(node) = node_w {
-                    let dw = B::gemm_conv2d_weight_grad(x.clone(), grad.clone(), k, stride);
-                    grads.register::<B>(node.id, dw);
-                }
-                if let Some(node) = node_b {
-                    grads.register::<B>(node.id, bias_grad::<B>(grad, batch, co));
-                }
-            }
-        }
-
-        record::<B, C, _>(GemmConv2d, (x, weight, bias), stride, B::gemm_conv2d)
+        record::<B, C>(false, (x, weight, bias), stride)
     }
 
     fn gemm_conv_transpose2d(
@@ -561,50 +576,7 @@ impl<B: Backend + GemmConvBackend, C: CheckpointStrategy> GemmConvBackend for Au
         bias: FloatTensor<Self>,
         stride: usize,
     ) -> FloatTensor<Self> {
-        #[derive(Debug)]
-        struct GemmConvTranspose2d;
-
-        impl<B: Backend + GemmConvBackend> Backward<B, 3> for GemmConvTranspose2d {
-            type State = (NodeId, NodeId, usize);
-
-            fn backward(
-                self,
-                ops: Ops<Self::State, 3>,
-                grads: &mut Gradients,
-                checkpointer: &mut Checkpointer,
-            ) {
-                let [node_x, node_w, node_b] = ops.parents;
-                let grad = grads.consume::<B>(&ops.node);
-                let (x_state, w_state, stride) = ops.state;
-                let x = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(x_state);
-                let w = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(w_state);
-                let [batch, _, _, _] = x.shape().dims::<4>();
-                let [_, cout, k, _] = w.shape().dims::<4>();
-                // The transposed convolution is the input gradient of the convolution with the
-                // same weight read as [Co = Cin, C = Cout, k, k]: its input gradient is that
-                // convolution's forward, and its weight gradient swaps the roles of x and dy.
-                if let Some(node) = node_x {
-                    let cin = w.shape().dims::<4>()[0];
-                    let zero = B::float_zeros([cin].into(), &w.device(), w.dtype().into());
-                    let dx = B::gemm_conv2d(grad.clone(), w.clone(), zero, stride);
-                    grads.register::<B>(node.id, dx);
-                }
-                if let Some(node) = node_w {
-                    let dw = B::gemm_conv2d_weight_grad(grad.clone(), x.clone(), k, stride);
-                    grads.register::<B>(node.id, dw);
-                }
-                if let Some(node) = node_b {
-                    grads.register::<B>(node.id, bias_grad::<B>(grad, batch, cout));
-                }
-            }
-        }
-
-        record::<B, C, _>(
-            GemmConvTranspose2d,
-            (x, weight, bias),
-            stride,
-            B::gemm_conv_transpose2d,
-        )
+        record::<B, C>(true, (x, weight, bias), stride)
     }
 
     fn gemm_conv2d_input_grad(
@@ -643,22 +615,23 @@ type Inputs<B, C> = (
     FloatTensor<Autodiff<B, C>>,
 );
 
-/// A forward operation of [`GemmConvBackend`] on `(x, weight, bias, stride)`.
-type ConvForward<B> = fn(FloatTensor<B>, FloatTensor<B>, FloatTensor<B>, usize) -> FloatTensor<B>;
-
-/// The inner backend's `forward` on the three inputs and, when any of them tracks gradients, `op`
-/// recorded with the checkpointed `x` and `weight` and the stride as its state.
-fn record<B, C, Op>(
-    op: Op,
+/// The inner backend's convolution (`transposed` or not) on the three inputs and, when any of them
+/// tracks gradients, its [`GemmConvBackward`] recorded with the checkpointed `x` and `weight`.
+fn record<B, C>(
+    transposed: bool,
     (x, weight, bias): Inputs<B, C>,
     stride: usize,
-    forward: ConvForward<B>,
 ) -> FloatTensor<Autodiff<B, C>>
 where
-    B: Backend,
+    B: Backend + GemmConvBackend,
     C: CheckpointStrategy,
-    Op: Backward<B, 3, State = (NodeId, NodeId, usize)>,
 {
+    let forward = if transposed {
+        B::gemm_conv_transpose2d
+    } else {
+        B::gemm_conv2d
+    };
+    let op = GemmConvBackward { transposed };
     match op
         .prepare::<C>([x.node(), weight.node(), bias.node()])
         .compute_bound()
@@ -713,7 +686,6 @@ pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
         && conv.dilation == [1, 1]
         && conv.groups == 1
         && matches!(conv.padding, PaddingConfig2d::Valid)
-        && conv.bias.is_some()
         && x.dtype() == DType::F32
         && applies_on(&x.device());
     match (&conv.bias, supported) {
@@ -739,7 +711,6 @@ pub fn conv_transpose2d(deconv: &ConvTranspose2d, x: Tensor<4>) -> Tensor<4> {
         && deconv.groups == 1
         && deconv.padding == [0, 0]
         && deconv.padding_out == [0, 0]
-        && deconv.bias.is_some()
         && x.dtype() == DType::F32
         && applies_on(&x.device());
     match (&deconv.bias, supported) {
