@@ -9,4 +9,4 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export LODAC_KILL9_TRIALS="${1:-20}" LODAC_KILL9_KILLS="${2:-3}" LODAC_KILL9_SEED="${3:-0}"
-exec cargo test --release --features mujoco --test kill9 -- --nocapture
+exec cargo test --release --features mujoco --test it kill9:: -- --nocapture

@@ -6,7 +6,7 @@
 //! - `parity`: create `.venv-parity` (dm_control, scripts/parity/requirements.txt), build `lodac` with
 //!   `--features mujoco` and compare `walker_walk` with dm_control step by step (scripts/parity/walker_parity.py);
 //! - `setup-slurm`: install Slurm and munge from Debian's packages (slurmctld, slurmd, slurm-client, munge;
-//!   as root), for the test that runs `lodac experiment submit --slurm` on a one-node cluster (tests/slurm.rs);
+//!   as root), for the test that runs `lodac experiment submit --slurm` on a one-node cluster (tests/it/slurm.rs);
 //! - `ci`: run exactly what CI runs (`.ci/run`: setup, fmt check, clippy, the README's test command).
 
 use std::path::{Path, PathBuf};
@@ -31,7 +31,7 @@ fn main() -> anyhow::Result<()> {
             .current_dir(&root)),
         _ => {
             eprintln!(
-                "usage: cargo xtask <task>\n\ntasks:\n  setup         create .venv with python/requirements.txt (needed by the tests), then setup-mujoco, and setup-slurm as root\n  setup-mujoco  put the pinned MuJoCo 3.17.0 library into third_party/mujoco/lib (for --features mujoco)\n  setup-slurm   install Slurm and munge from Debian's packages (root; for tests/slurm.rs)\n  parity        compare walker_walk with dm_control (creates .venv-parity; extra arguments go to the script)\n  ci            run .ci/run: setup, cargo fmt --check, clippy -D warnings, the test suite"
+                "usage: cargo xtask <task>\n\ntasks:\n  setup         create .venv with python/requirements.txt (needed by the tests), then setup-mujoco, and setup-slurm as root\n  setup-mujoco  put the pinned MuJoCo 3.17.0 library into third_party/mujoco/lib (for --features mujoco)\n  setup-slurm   install Slurm and munge from Debian's packages (root; for tests/it/slurm.rs)\n  parity        compare walker_walk with dm_control (creates .venv-parity; extra arguments go to the script)\n  ci            run .ci/run: setup, cargo fmt --check, clippy -D warnings, the test suite"
             );
             if task.is_empty() || task == "help" || task == "--help" {
                 Ok(())
@@ -119,7 +119,7 @@ fn setup_slurm_where_possible() -> anyhow::Result<()> {
         return setup_slurm();
     }
     eprintln!(
-        "note: tests/slurm.rs needs Slurm and munge (`cargo xtask setup-slurm`, as root on Debian); without \
+        "note: tests/it/slurm.rs needs Slurm and munge (`cargo xtask setup-slurm`, as root on Debian); without \
          them set LODAC_SKIP_SLURM_TEST=1 to skip that one test"
     );
     Ok(())

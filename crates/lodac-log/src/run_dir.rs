@@ -295,7 +295,7 @@ pub struct FolderLock {
 
 /// Create `root` if needed, lock it (`root/.lock`), and remove the temporary files that killed
 /// writers left below it (a SIGKILL during an evaluation's GIF left `.best.gif.PID.tmp` for good
-/// before this lock existed: found by `tests/kill9.rs`).
+/// before this lock existed: found by `tests/it/kill9.rs`).
 pub fn lock_folder(root: &Path) -> Result<FolderLock, RunDirError> {
     fs::create_dir_all(root).map_err(io(root))?;
     let file = lock(root)?;

@@ -1,7 +1,7 @@
 """Golden values for LODAC's loss functions (crates/lodac-algos/src/lodac/loss.rs, fractions.rs).
 
 Writes lodac_golden.json next to this file. Every input is a fixed float32 array written into the JSON,
-so the Rust test (tests/lodac_golden.rs) only evaluates its functions on them; the references are
+so the Rust test (tests/it/lodac_golden.rs) only evaluates its functions on them; the references are
 computed here in float64 with numpy/scipy, written as CODAC's code computes them (dsac.py:14-28
 `quantile_regression_loss`, codac.py:148-163 fractions, :224-288 CQL and Lagrange, :290-317 actor,
 risks.py `distortion_de`; see /work/shared/reference/ANCHORS.md section 3).

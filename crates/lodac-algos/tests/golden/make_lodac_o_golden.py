@@ -1,7 +1,7 @@
 """Golden values for LODAC-O's loss functions (crates/lodac-algos/src/lodac_o/loss.rs).
 
 Writes lodac_o_golden.json next to this file. Every input is a fixed float32 array written into the
-JSON, so the Rust test (tests/lodac_o.rs) only evaluates its functions on them; the references are
+JSON, so the Rust test (tests/it/lodac_o.rs) only evaluates its functions on them; the references are
 computed here in float64 with numpy, written as O-RAAC's and BCQ's code computes them
 (ORAAC.py:95-217, losses.py:42-80, BCQ's VAE loss; see /work/shared/reference/ANCHORS.md section 4.3),
 with this project's lower-tail CVaR fractions (tau ~ U(0, 1 - alpha)) and the min over twin critics.

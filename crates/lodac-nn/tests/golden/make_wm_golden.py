@@ -6,8 +6,8 @@ Run from the repository root with the peer venv (see bench/peer/README.md):
     .venv-torch/bin/python crates/lodac-nn/tests/golden/make_wm_golden.py
 
 It writes ``crates/lodac-nn/tests/golden/wm_golden.json``, read by
-``crates/lodac-nn/tests/world_model_golden.rs`` (GRU cell, conv, transposed conv) and
-``crates/lodac-algos/tests/world_model_golden.rs`` (the full ELBO of eq. 7 and its gradient). The Rust
+``crates/lodac-nn/tests/it/world_model_golden.rs`` (GRU cell, conv, transposed conv) and
+``crates/lodac-algos/tests/it/world_model_golden.rs`` (the full ELBO of eq. 7 and its gradient). The Rust
 tests need no PyTorch.
 
 Weights are PyTorch's default initialisation under ``torch.manual_seed(0)``, rounded to float32 (the

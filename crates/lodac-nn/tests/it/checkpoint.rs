@@ -1,0 +1,257 @@
+//! Checkpoint round trip, shape checks, corrupt files, and readback with Python's safetensors.
+
+use crate::common;
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use common::rng_lock;
+use lodac_nn::{
+    Activation, CHECKPOINT_FORMAT_VERSION, CheckpointError, CheckpointReader, CheckpointWriter,
+    HostTensor, MlpConfig, Tensor, default_device, seed,
+};
+use serde_json::{Value, json};
+
+fn actor_config() -> MlpConfig {
+    MlpConfig::new(5, [8, 8], 3)
+        .with_activation(Activation::Silu)
+        .with_layer_norm(true)
+}
+
+#[test]
+fn round_trip_gives_identical_outputs() {
+    let _rng = rng_lock();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("ckpt.safetensors");
+    let device = default_device();
+    seed(&device, 1);
+    let actor = actor_config().init(&device);
+    let critic = MlpConfig::new(8, [4], 1).init(&device);
+    let log_alpha = Tensor::<1>::from_floats([-0.25], &device);
+    let config = json!({"algo": "lodac", "actor": actor_config()});
+
+    let mut w = CheckpointWriter::new(1234, config.clone());
+    w.add_module("actor", &actor)
+        .add_module("critic", &critic)
+        .add_tensor("log_alpha", &log_alpha);
+    w.save(&path).expect("save");
+
+    // Fresh modules from another seed: different weights until loaded.
+    seed(&device, 2);
+    let fresh_actor = actor_config().init(&device);
+    let fresh_critic = MlpConfig::new(8, [4], 1).init(&device);
+    let x = Tensor::<2>::from_floats(
+        [[0.1, -0.2, 0.3, 0.4, -0.5], [1.0, 2.0, -3.0, 0.0, 0.5]],
+        &device,
+    );
+    let out = |m: &lodac_nn::Mlp, x: Tensor<2>| HostTensor::from_tensor(m.forward(x)).data;
+    assert_ne!(out(&fresh_actor, x.clone()), out(&actor, x.clone()));
+
+    let r = CheckpointReader::open(&path).expect("open");
+    assert_eq!(r.meta().step, 1234);
+    assert_eq!(r.meta().config, config);
+    assert_eq!(r.meta().format_version, CHECKPOINT_FORMAT_VERSION);
+    let loaded_actor = r.load_module("actor", fresh_actor).expect("load actor");
+    let loaded_critic = r.load_module("critic", fresh_critic).expect("load critic");
+    assert_eq!(out(&loaded_actor, x.clone()), out(&actor, x));
+    let h = Tensor::<2>::ones([2, 8], &device);
+    assert_eq!(out(&loaded_critic, h.clone()), out(&critic, h));
+    let a = r
+        .tensor::<1>("log_alpha", Some([1]), &device)
+        .expect("log_alpha");
+    assert_eq!(a.into_scalar::<f32>(), -0.25);
+    // Loaded parameters are trainable again.
+    assert!(loaded_actor.output.weight.val().is_require_grad());
+    assert!(matches!(
+        r.tensor::<2>("log_alpha", None, &device),
+        Err(CheckpointError::RankMismatch { .. })
+    ));
+}
+
+#[test]
+fn other_shapes_are_an_error_naming_tensor_and_shapes() {
+    // flex's generator is process-wide: no other test may draw while this one does.
+    let _rng = crate::common::rng_lock();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("small.safetensors");
+    let device = default_device();
+    let small = MlpConfig::new(5, [8], 3).init(&device);
+    let mut w = CheckpointWriter::new(0, json!({}));
+    w.add_module("q", &small);
+    w.save(&path).expect("save");
+    let r = CheckpointReader::open(&path).expect("open");
+
+    let wide = MlpConfig::new(5, [16], 3).init(&device);
+    let err = r.load_module("q", wide).expect_err("shape mismatch");
+    let msg = err.to_string();
+    assert!(
+        matches!(&err, CheckpointError::ShapeMismatch { name, expected, found, .. }
+            if name == "q.hidden.0.weight" && expected == &vec![5, 16] && found == &vec![5, 8]),
+        "{err:?}"
+    );
+    for part in [
+        "q.hidden.0.weight",
+        "[5, 8]",
+        "[5, 16]",
+        "small.safetensors",
+    ] {
+        assert!(msg.contains(part), "message {msg:?} lacks {part:?}");
+    }
+
+    let deeper = MlpConfig::new(5, [8, 8], 3).init(&device);
+    let err = r.load_module("q", deeper).expect_err("missing layer");
+    assert!(
+        matches!(
+            &err,
+            CheckpointError::ShapeMismatch { .. } | CheckpointError::Missing { .. }
+        ),
+        "{err:?}"
+    );
+
+    let with_ln = MlpConfig::new(5, [8], 3)
+        .with_layer_norm(true)
+        .init(&device);
+    let err = r
+        .load_module("q", with_ln)
+        .expect_err("no LayerNorm in file");
+    assert!(
+        matches!(&err, CheckpointError::Missing { name, .. } if name == "q.norms.0.gamma"),
+        "{err:?}"
+    );
+
+    let shallow = MlpConfig::new(5, [], 3).init(&device);
+    let err = r
+        .load_module("q", shallow)
+        .expect_err("extra tensors in file");
+    assert!(
+        matches!(
+            &err,
+            CheckpointError::ShapeMismatch { .. } | CheckpointError::Unexpected { .. }
+        ),
+        "{err:?}"
+    );
+
+    let err = r
+        .load_module("nothing", MlpConfig::new(5, [8], 3).init(&device))
+        .expect_err("prefix");
+    assert!(err.to_string().contains("nothing.hidden.0.weight"), "{err}");
+}
+
+#[test]
+fn truncated_or_corrupt_files_are_errors_naming_the_file() {
+    // flex's generator is process-wide: no other test may draw while this one does.
+    let _rng = crate::common::rng_lock();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let good = dir.path().join("good.safetensors");
+    let device = default_device();
+    let mut w = CheckpointWriter::new(3, json!({"a": 1}));
+    w.add_module("m", &MlpConfig::new(4, [8], 2).init(&device));
+    w.save(&good).expect("save");
+    let bytes = std::fs::read(&good).expect("read");
+
+    let cases: Vec<(&str, Vec<u8>)> = vec![
+        ("truncated.safetensors", bytes[..bytes.len() - 10].to_vec()),
+        ("header_only.safetensors", bytes[..40].to_vec()),
+        ("tiny.safetensors", bytes[..3].to_vec()),
+        ("empty.safetensors", Vec::new()),
+        (
+            "garbage.safetensors",
+            b"this is not a checkpoint at all, just some text".to_vec(),
+        ),
+    ];
+    for (name, content) in cases {
+        let path = dir.path().join(name);
+        std::fs::write(&path, content).expect("write");
+        let err = CheckpointReader::open(&path).expect_err(name);
+        assert!(err.to_string().contains(name), "{name}: {err}");
+    }
+    let missing = dir.path().join("missing.safetensors");
+    let err = CheckpointReader::open(&missing).expect_err("missing");
+    assert!(
+        matches!(err, CheckpointError::Io { .. })
+            && err.to_string().contains("missing.safetensors"),
+        "{err}"
+    );
+}
+
+#[test]
+fn save_is_atomic_and_replaces() {
+    // flex's generator is process-wide: no other test may draw while this one does.
+    let _rng = crate::common::rng_lock();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("c.safetensors");
+    let device = default_device();
+    let m = MlpConfig::new(2, [3], 1).init(&device);
+    for step in [1, 2] {
+        let mut w = CheckpointWriter::new(step, json!(null));
+        w.add_module("m", &m);
+        w.save(&path).expect("save");
+    }
+    assert_eq!(CheckpointReader::open(&path).expect("open").meta().step, 2);
+    assert_eq!(
+        std::fs::read_dir(dir.path()).expect("ls").count(),
+        1,
+        "no temp files left"
+    );
+
+    let mut w = CheckpointWriter::new(0, json!(null));
+    w.add_module("m", &m).add_module("m", &m);
+    assert!(matches!(
+        w.save(dir.path().join("d.safetensors")),
+        Err(CheckpointError::Duplicate { .. })
+    ));
+}
+
+#[test]
+fn python_safetensors_reads_the_checkpoint() {
+    // flex's generator is process-wide: no other test may draw while this one does.
+    let _rng = crate::common::rng_lock();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("py.safetensors");
+    let device = default_device();
+    let actor = actor_config().init(&device);
+    let config = json!({"name": "walker", "lr": 3e-4, "hidden": [8, 8]});
+    let mut w = CheckpointWriter::new(42, config.clone());
+    w.add_module("actor", &actor).add_tensor(
+        "stats.mean",
+        &Tensor::<2>::from_floats([[1.5, -2.0, 1e-7]], &device),
+    );
+    w.save(&path).expect("save");
+
+    let tensors: serde_json::Map<String, Value> = w
+        .tensors()
+        .iter()
+        .map(|(k, t)| (k.clone(), json!({"shape": t.shape, "data": t.data})))
+        .collect();
+    let expected = json!({
+        "tensors": tensors,
+        "metadata": {
+            "format_version": CHECKPOINT_FORMAT_VERSION.to_string(),
+            "step": "42",
+        },
+    });
+    let expected_path = dir.path().join("expected.json");
+    std::fs::write(&expected_path, expected.to_string()).expect("write expected");
+
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/read_checkpoint.py");
+    let out = Command::new(
+        lodac_core::python::project_python("`safetensors` and `numpy`")
+            .unwrap_or_else(|e| panic!("{e}")),
+    )
+    .arg(&script)
+    .arg(&path)
+    .arg(&expected_path)
+    .output()
+    .expect("run python");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "read_checkpoint.py failed:\n{stderr}");
+    let summary: Value = serde_json::from_slice(&out.stdout).expect("JSON from read_checkpoint.py");
+    assert_eq!(summary["config"], config);
+    assert_eq!(summary["shapes"]["actor.hidden.0.weight"], json!([5, 8]));
+    assert_eq!(summary["shapes"]["actor.norms.1.gamma"], json!([8]));
+    assert_eq!(summary["shapes"]["stats.mean"], json!([1, 3]));
+    assert_eq!(
+        summary["names"].as_array().map(Vec::len),
+        Some(w.tensors().len())
+    );
+}

@@ -1,0 +1,212 @@
+//! `lodac agent train` and `lodac eval` end to end on the debug preset: B_latent, synthetic rollouts,
+//! updates, checkpoint, the evaluation report (deterministic and stochastic reward, normalized scores,
+//! histograms, GIFs), and clear errors for a missing world model or agent.
+
+use crate::common;
+
+use common::{lodac, ok, stderr, stdout};
+
+#[test]
+fn trains_an_agent_and_evaluates_it_from_pixels() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let path = |p: &str| tmp.path().join(p).to_str().expect("utf8").to_string();
+    let (data, wm, agent) = (path("data"), path("wm"), path("agent"));
+    ok(lodac(&[
+        "dataset",
+        "make",
+        "--task",
+        "point_mass_risky",
+        "--policy",
+        "scripted",
+        "--stochastic",
+        "--transitions",
+        "400",
+        "--reference-episodes",
+        "2",
+        "--out",
+        &data,
+    ]));
+    common::train_debug_world_model(&data, &wm);
+    let train = [
+        "agent",
+        "train",
+        "--algo",
+        "lodac",
+        "--world-model",
+        &wm,
+        "--preset",
+        "debug",
+        "--run-dir",
+        &agent,
+    ];
+    let out = ok(lodac(&train));
+    assert!(stdout(&out).contains("20 updates"), "{}", stdout(&out));
+    let dir = tmp.path().join("agent");
+    for file in [
+        "config.toml",
+        "inputs.json",
+        "metrics.csv",
+        "latent/b_latent.f32",
+        "checkpoints/agent.safetensors",
+    ] {
+        assert!(dir.join(file).is_file(), "{file} missing");
+    }
+    let csv = std::fs::read_to_string(dir.join("metrics.csv")).expect("csv");
+    let header = csv.lines().next().expect("header");
+    assert!(header.contains("train/critic_loss"), "{header}");
+    assert!(header.contains("eval/return_mean"), "{header}");
+
+    let out = ok(lodac(&["eval", "--run", &agent, "--episodes", "3"]));
+    let text = stdout(&out);
+    assert!(
+        text.contains("deterministic") && text.contains("stochastic"),
+        "{text}"
+    );
+    let report: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("eval/report.json")).expect("report"),
+    )
+    .expect("json");
+    let results = report["results"].as_array().expect("results");
+    assert_eq!(results.len(), 2);
+    for r in results {
+        assert_eq!(r["returns"].as_array().expect("returns").len(), 3);
+        assert_eq!(r["risk_steps"].as_array().expect("risk_steps").len(), 3);
+        assert!(r["summary"]["cvar_0_7"].as_f64().is_some());
+        assert!(
+            r["summary"]["normalized_mean"].as_f64().is_some(),
+            "reference returns missing"
+        );
+    }
+    for file in [
+        "returns.csv",
+        "return_histogram.png",
+        "best.gif",
+        "worst.gif",
+        "paths.png",
+    ] {
+        assert!(
+            dir.join("eval/stochastic").join(file).is_file(),
+            "{file} missing"
+        );
+    }
+    let csv = std::fs::read_to_string(dir.join("eval/deterministic/returns.csv")).expect("csv");
+    assert!(
+        csv.starts_with("episode,seed,return,clean_return,length,penalties,risk_steps\n"),
+        "{csv}"
+    );
+    assert!(text.contains("risk steps"), "{text}");
+    // Same seed, same evaluation.
+    let again = ok(lodac(&["eval", "--run", &agent, "--episodes", "3"]));
+    assert_eq!(stdout(&again), text);
+
+    // The same directory is refused without --resume / --force; --resume of a finished run is a no-op
+    // that keeps the agent.
+    assert!(!lodac(&train).status.success());
+    let out = ok(lodac(&[&train[..], &["--resume"]].concat()));
+    assert!(stdout(&out).contains("20 updates"), "{}", stdout(&out));
+
+    let out = lodac(&[
+        "agent",
+        "train",
+        "--world-model",
+        "/nonexistent/wm",
+        "--preset",
+        "debug",
+    ]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("/nonexistent/wm"), "{}", stderr(&out));
+    let out = lodac(&["eval", "--run", &wm]);
+    assert!(!out.status.success());
+    assert!(
+        stderr(&out).contains("not an agent run directory"),
+        "{}",
+        stderr(&out)
+    );
+}
+
+/// `--resume` may change an agent's learning rates. LOMPO driven to NaN that way (learning rates of 1)
+/// stops, naming the metric and its last good checkpoint, and `--resume` with sane rates continues
+/// from it. The other four agents stay finite at rates of 1 (gradient clipping and Adam's bounded
+/// steps; measured to 1000 updates), so for them the test checks the resume with changed rates.
+#[test]
+fn a_resume_may_change_the_learning_rates_and_a_diverged_agent_continues_from_its_checkpoint() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let path = |p: &str| tmp.path().join(p).to_str().expect("utf8").to_string();
+    let (data, wm) = (path("data"), path("wm"));
+    common::make_random_dataset(tmp.path().join("data").as_path(), 400, 2);
+    common::train_debug_world_model(&data, &wm);
+    for (algo, section) in [
+        ("lodac", "lodac"),
+        ("lodac-neutral", "lodac"),
+        ("lompo", "lompo"),
+        ("combo", "combo"),
+        ("lodac-o", "lodac_o"),
+    ] {
+        let run = path(algo);
+        let train = |extra: &[&str]| {
+            let mut args = vec![
+                "agent",
+                "train",
+                "--algo",
+                algo,
+                "--world-model",
+                &wm,
+                "--preset",
+                "debug",
+                "--run-dir",
+                &run,
+                "--set",
+                "agent.checkpoint_every=1",
+            ];
+            args.extend(extra);
+            lodac(&args)
+        };
+        ok(train(&[]));
+        let (critic, actor) = (
+            format!("{section}.critic_lr=1"),
+            format!("{section}.actor_lr=1"),
+        );
+        let out = train(&[
+            "--resume",
+            "--set",
+            "agent.iterations=4",
+            "--set",
+            &critic,
+            "--set",
+            &actor,
+        ]);
+        if algo == "lompo" {
+            assert!(
+                !out.status.success(),
+                "lompo: learning rates of 1 did not diverge"
+            );
+            let err = stderr(&out);
+            assert!(err.contains(" = NaN"), "{err}");
+            assert!(err.contains("the last good checkpoint is"), "{err}");
+            let out = ok(train(&["--resume", "--set", "agent.iterations=4"]));
+            assert!(stdout(&out).contains("40 updates"), "{}", stdout(&out));
+        } else {
+            let out = ok(out);
+            assert!(
+                stdout(&out).contains("40 updates"),
+                "{algo}: {}",
+                stdout(&out)
+            );
+            let config = std::fs::read_to_string(tmp.path().join(algo).join("config.toml"))
+                .expect("config.toml");
+            assert!(
+                config.contains("critic_lr = 1.0"),
+                "{algo}: the new rate is stored"
+            );
+        }
+        // Other keys still may not change on resume.
+        let out = train(&[
+            "--resume",
+            "--set",
+            "agent.iterations=4",
+            "--set",
+            "run.seed=9",
+        ]);
+        assert!(!out.status.success(), "{algo}: a changed seed was accepted");
+    }
+}

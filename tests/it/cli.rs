@@ -1,0 +1,336 @@
+//! End-to-end tests of the `lodac` binary as a user runs it.
+
+use crate::common;
+
+use common::{lodac, ok, stderr, stdout};
+
+use std::path::Path;
+
+#[test]
+fn help_lists_commands_and_explains_layers() {
+    let out = lodac(&["--help"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stdout(&out);
+    assert!(text.contains("config"), "{text}");
+    assert!(
+        text.contains("--preset") || text.contains("--set key=value"),
+        "{text}"
+    );
+    for sub in [&["config", "--help"][..], &["config", "explain", "--help"]] {
+        let out = lodac(sub);
+        assert!(out.status.success(), "{sub:?}: {}", stderr(&out));
+    }
+}
+
+#[test]
+fn version_names_the_commit() {
+    let out = lodac(&["--version"]);
+    assert!(out.status.success());
+    let text = stdout(&out);
+    assert!(
+        text.starts_with(&format!("lodac {}", env!("CARGO_PKG_VERSION"))),
+        "{text}"
+    );
+    assert!(text.contains("commit: "), "{text}");
+}
+
+#[test]
+fn explain_debug_preset_shows_sources() {
+    let out = lodac(&[
+        "config",
+        "explain",
+        "--preset",
+        "debug",
+        "--set",
+        "run.seed=7",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stdout(&out);
+    assert!(text.contains("from preset `debug`"), "{text}");
+    assert!(text.contains("seed = 7"), "{text}");
+    assert!(text.contains("from --set run.seed=7"), "{text}");
+}
+
+#[test]
+fn every_preset_resolves_and_show_round_trips() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    for preset in ["debug", "quick", "cpu", "paper"] {
+        let out = lodac(&["config", "show", "--preset", preset]);
+        assert!(out.status.success(), "{preset}: {}", stderr(&out));
+        let shown = stdout(&out);
+        let file = tmp.path().join(format!("{preset}.toml"));
+        std::fs::write(&file, &shown).expect("write");
+        let again = lodac(&["config", "show", "--config", file.to_str().expect("utf8")]);
+        assert!(again.status.success(), "{preset}: {}", stderr(&again));
+        assert_eq!(
+            stdout(&again),
+            shown,
+            "{preset}: show output fed back must resolve the same"
+        );
+    }
+}
+
+#[test]
+fn bad_config_input_is_a_clear_error() {
+    let out = lodac(&["config", "show", "--set", "run.sed=1"]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = stderr(&out);
+    assert!(err.contains("unknown config key `run.sed`"), "{err}");
+    assert!(err.contains("did you mean `run.seed`"), "{err}");
+
+    let out = lodac(&["config", "show", "--set", "log.progress_interval_secs=0.5"]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains(">= 1"), "{}", stderr(&out));
+
+    let out = lodac(&["config", "show", "--set", "run.seed=many"]);
+    assert!(
+        stderr(&out).contains("must be an integer"),
+        "{}",
+        stderr(&out)
+    );
+
+    let out = lodac(&["config", "show", "--config", "no/such/file.toml"]);
+    assert!(
+        stderr(&out).contains("no/such/file.toml"),
+        "{}",
+        stderr(&out)
+    );
+
+    let out = lodac(&["config", "show", "--preset", "nope"]);
+    assert_eq!(out.status.code(), Some(2), "clap rejects unknown presets");
+}
+
+/// Mistakes a new user makes, each with the words its error must contain.
+#[test]
+fn command_line_mistakes_name_what_was_typed() {
+    // One field of a tagged table keeps the others.
+    let out = ok(lodac(&[
+        "config",
+        "show",
+        "--preset",
+        "cpu",
+        "--set",
+        "lodac.risk.alpha=0.5",
+    ]));
+    let shown = stdout(&out);
+    assert!(
+        shown.contains("[lodac.risk]\nkind = \"cvar\"\nalpha = 0.5"),
+        "{shown}"
+    );
+    let cases: [(&[&str], &[&str]); 6] = [
+        (
+            &["config", "show", "--set", "lodac.risk.eta=0.5"],
+            &[
+                "eta",
+                "`lodac.risk` (from --set lodac.risk.eta=0.5)",
+                "kind=\"cvar\"",
+            ],
+        ),
+        (
+            &["config", "show", "--set", "lodac.critic_lr=fast"],
+            &["lodac.critic_lr", "--set lodac.critic_lr=fast"],
+        ),
+        (
+            &["config", "show", "--set", "lodac.nosuch=1"],
+            &["lodac.nosuch", "--set"],
+        ),
+        (&["config", "show", "--set", "env.task=nosuch"], &["nosuch"]),
+        (
+            &[
+                "pipeline",
+                "--task",
+                "point_mass_risky",
+                "--algo",
+                "lodac,nosuch",
+            ],
+            &["nosuch", "lompo"],
+        ),
+        (
+            &["agent", "train", "--algo", "sac", "--world-model", "x"],
+            &["sac", "lodac-o"],
+        ),
+    ];
+    for (args, words) in cases {
+        common::fails_with(args, words);
+    }
+}
+
+#[test]
+fn config_docs_file_is_current() {
+    let committed = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/config.md");
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let fresh = tmp.path().join("config.md");
+    let out = lodac(&["config", "docs", "--out", fresh.to_str().expect("utf8")]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let fresh = std::fs::read_to_string(fresh).expect("read fresh");
+    let committed = std::fs::read_to_string(&committed).unwrap_or_default();
+    assert!(
+        fresh == committed,
+        "docs/config.md is stale: run `cargo run -- config docs` and commit it"
+    );
+}
+
+#[test]
+fn env_list_info_and_render_work() {
+    let out = lodac(&["env", "list"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    for task in ["point_mass_risky", "cartpole_swingup", "walker_walk"] {
+        assert!(stdout(&out).contains(task), "{}", stdout(&out));
+    }
+    let out = lodac(&["env", "info", "cartpole_swingup"]);
+    assert!(
+        out.status.success() && stdout(&out).contains("action"),
+        "{}",
+        stderr(&out)
+    );
+    let out = lodac(&["env", "info", "cartpole_swingp"]);
+    assert!(!out.status.success());
+    assert!(
+        stderr(&out).contains("cartpole_swingup"),
+        "suggests: {}",
+        stderr(&out)
+    );
+
+    let tmp = tempfile::tempdir().expect("tempdir");
+    for task in ["point_mass_risky", "cartpole_swingup"] {
+        let dir = tmp.path().join(task);
+        let out = lodac(&[
+            "env",
+            "render",
+            task,
+            "--steps",
+            "12",
+            "--out",
+            dir.to_str().expect("utf8"),
+            "--set",
+            "env.image_size=32",
+        ]);
+        assert!(out.status.success(), "{task}: {}", stderr(&out));
+        assert!(dir.join("contact_sheet.png").is_file());
+        assert!(dir.join("frame_0012.png").is_file());
+    }
+}
+
+#[test]
+fn dataset_inspect_and_validate_on_a_vd4rl_folder() {
+    let fixture =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("crates/lodac-data/tests/fixtures/vd4rl_64px");
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let out_dir = tmp.path().join("inspect");
+    let out = lodac(&[
+        "dataset",
+        "inspect",
+        fixture.to_str().expect("utf8"),
+        "--out",
+        out_dir.to_str().expect("utf8"),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stdout(&out).contains("episodes 2"), "{}", stdout(&out));
+    for png in ["reward_histogram.png", "return_histogram.png", "frames.png"] {
+        assert!(out_dir.join(png).is_file(), "{png} missing");
+    }
+    let out = lodac(&["dataset", "validate", fixture.to_str().expect("utf8")]);
+    assert!(out.status.success(), "{}", stderr(&out));
+
+    // A truncated episode file makes validate fail naming the file.
+    let broken = tmp.path().join("broken");
+    std::fs::create_dir_all(&broken).expect("mkdir");
+    for entry in std::fs::read_dir(&fixture).expect("ls") {
+        let path = entry.expect("entry").path();
+        let bytes = std::fs::read(&path).expect("read");
+        let name = path.file_name().expect("name");
+        std::fs::write(broken.join(name), &bytes[..bytes.len() / 2]).expect("write");
+    }
+    let out = lodac(&["dataset", "validate", broken.to_str().expect("utf8")]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains(".npz"), "{}", stderr(&out));
+}
+
+#[test]
+fn dataset_make_is_valid_reproducible_and_calibrated() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let make = |name: &str| {
+        let out_dir = tmp.path().join(name);
+        let out = lodac(&[
+            "dataset",
+            "make",
+            "--task",
+            "point_mass_risky",
+            "--policy",
+            "scripted",
+            "--transitions",
+            "450",
+            "--stochastic",
+            "--reference-episodes",
+            "3",
+            "--out",
+            out_dir.to_str().expect("utf8"),
+            "--set",
+            "env.image_size=32",
+        ]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        out_dir
+    };
+    let a = make("a");
+    let out = lodac(&["dataset", "validate", a.to_str().expect("utf8")]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(a.join("manifest.json")).expect("read"))
+            .expect("json");
+    assert_eq!(manifest["transitions"], 450);
+    let fraction = manifest["stochastic_reward"]["fraction_above"]
+        .as_f64()
+        .expect("fraction");
+    assert!(
+        (fraction - 0.5).abs() < 0.05,
+        "r_bar calibration: {fraction}"
+    );
+    assert!(manifest["reference_returns"]["random"].is_number());
+    // Same seed, same bytes.
+    let b = make("b");
+    for entry in std::fs::read_dir(&a).expect("ls") {
+        let name = entry.expect("entry").file_name();
+        assert_eq!(
+            std::fs::read(a.join(&name)).expect("a"),
+            std::fs::read(b.join(&name)).expect("b"),
+            "{name:?} differs between two runs with the same seed"
+        );
+    }
+    // An existing folder is never overwritten.
+    let out = lodac(&[
+        "dataset",
+        "make",
+        "--task",
+        "point_mass_risky",
+        "--policy",
+        "random",
+        "--transitions",
+        "10",
+        "--out",
+        a.to_str().expect("utf8"),
+    ]);
+    assert!(!out.status.success());
+}
+
+#[test]
+fn a_closed_stdout_ends_the_command_quietly_with_status_141() {
+    // `lodac env list | head -0`: the reader is gone before the first write. The pipe's read end is
+    // dropped before the child starts, so every write gets EPIPE (no race with the reader).
+    let (reader, writer) = std::io::pipe().expect("pipe");
+    drop(reader);
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_lodac"))
+        .args(["env", "list"])
+        .stdout(writer)
+        .stderr(std::process::Stdio::piped())
+        .output()
+        .expect("run lodac");
+    let err = stderr(&out);
+    assert_eq!(
+        out.status.code(),
+        Some(141),
+        "status {:?}: {err}",
+        out.status
+    );
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(err.is_empty(), "a broken pipe printed: {err}");
+}
