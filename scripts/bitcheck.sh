@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # Refactors must not change a number (issue #17): with the same seed, two lodac binaries (before and
 # after a change) train a debug world model and each of the five agents on the same small dataset,
-# and every logged value (timings left out) is compared.
+# and every logged value (timings left out) is compared. Then each binary evaluates the agents the
+# *old* binary trained (3 episodes from the same seed): the reports must agree, so checkpoints written
+# before the change still load.
 #
 #   scripts/bitcheck.sh OLD_BINARY NEW_BINARY [WORK_DIR]
 set -e
@@ -13,6 +15,11 @@ for b in old new; do
   for a in lodac lodac-neutral lompo combo lodac-o; do
     "$L" agent train --algo $a --world-model $T/wm-$b --preset debug --run-dir $T/$a-$b -q
   done
+done
+for a in lodac lodac-neutral lompo combo lodac-o; do
+  cp -r "$T/$a-old" "$T/$a-old-eval-new"
+  "$OLD" eval --run "$T/$a-old" --episodes 3 --no-gif -q > /dev/null
+  "$NEW" eval --run "$T/$a-old-eval-new" --episodes 3 --no-gif -q > /dev/null
 done
 python3 - "$T" <<'PY'
 import json, sys
@@ -31,6 +38,11 @@ differ = 0
 for d in ["wm", "lodac", "lodac-neutral", "lompo", "combo", "lodac-o"]:
     a, b = load(f"{T}/{d}-old/metrics.jsonl"), load(f"{T}/{d}-new/metrics.jsonl")
     print(f"{d}: {len(a)} values, {'bit-identical' if a == b else 'DIFFERENT'}")
+    differ += a != b
+for d in ["lodac", "lodac-neutral", "lompo", "combo", "lodac-o"]:
+    a = json.load(open(f"{T}/{d}-old/eval/report.json"))["results"]
+    b = json.load(open(f"{T}/{d}-old-eval-new/eval/report.json"))["results"]
+    print(f"{d}: the old binary's checkpoint, evaluated by both: {'the same' if a == b else 'DIFFERENT'}")
     differ += a != b
 sys.exit(1 if differ else 0)
 PY

@@ -7,8 +7,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use clap::{Args, Subcommand, ValueEnum};
-use lodac_algos::LatentAgent;
 use lodac_algos::offline::{OfflineRun, train_offline};
+use lodac_algos::{Algorithm, Combo, LatentAgent, Learner, Lodac, LodacO, Lompo};
 use lodac_core::SeedTree;
 use lodac_data::Manifest;
 use lodac_envs::EnvConfig;
@@ -169,6 +169,18 @@ fn lodac_neutral(config: &lodac_algos::LodacConfig) -> lodac_algos::LodacConfig 
     }
 }
 
+/// The shared learner of algorithm `A`, boxed (its config checked by [`Algorithm::new`]).
+fn boxed<A: Algorithm + 'static>(
+    config: &A::Config,
+    (feat_dim, action_dim): (usize, usize),
+    seeds: &SeedTree,
+    device: &lodac_nn::Device,
+) -> anyhow::Result<Box<dyn LatentAgent>> {
+    let agent = Learner::<A>::new(config, feat_dim, action_dim, seeds, device)
+        .map_err(anyhow::Error::msg)?;
+    Ok(Box::new(agent))
+}
+
 /// Build the agent of `algo` for features of `feat_dim` and actions of `action_dim`, its parameters
 /// and random stream from `seeds.child("learner")`. Also returns LOMPO's reward penalty `lambda` for
 /// the synthetic rollouts (0 for the other algorithms).
@@ -181,38 +193,23 @@ pub fn build_agent(
     device: &lodac_nn::Device,
 ) -> anyhow::Result<(Box<dyn LatentAgent>, f32)> {
     let learner = seeds.child("learner");
-    let lodac = |c: &lodac_algos::LodacConfig| -> anyhow::Result<(Box<dyn LatentAgent>, f32)> {
-        let agent = lodac_algos::LodacLearner::new(c, feat_dim, action_dim, &learner, device)
-            .map_err(anyhow::Error::msg)?;
-        Ok((Box::new(agent), 0.0))
-    };
-    match algo {
-        Algo::Lodac => lodac(&config.lodac),
-        Algo::LodacNeutral => lodac(&lodac_neutral(&config.lodac)),
+    let dims = (feat_dim, action_dim);
+    Ok(match algo {
+        Algo::Lodac => (boxed::<Lodac>(&config.lodac, dims, &learner, device)?, 0.0),
+        Algo::LodacNeutral => {
+            let neutral = lodac_neutral(&config.lodac);
+            (boxed::<Lodac>(&neutral, dims, &learner, device)?, 0.0)
+        }
         Algo::Lompo => {
             let c = &config.lompo;
-            c.validate().map_err(anyhow::Error::msg)?;
-            let agent = lodac_algos::LompoLearner::new(c, feat_dim, action_dim, &learner, device);
-            Ok((Box::new(agent), c.penalty_lambda))
+            (boxed::<Lompo>(c, dims, &learner, device)?, c.penalty_lambda)
         }
-        Algo::Combo => {
-            let c = &config.combo;
-            c.validate().map_err(anyhow::Error::msg)?;
-            let agent = lodac_algos::ComboLearner::new(c, feat_dim, action_dim, &learner, device);
-            Ok((Box::new(agent), 0.0))
-        }
-        Algo::LodacO => {
-            let agent = lodac_algos::LodacOLearner::new(
-                &config.lodac_o,
-                feat_dim,
-                action_dim,
-                &learner,
-                device,
-            )
-            .map_err(anyhow::Error::msg)?;
-            Ok((Box::new(agent), 0.0))
-        }
-    }
+        Algo::Combo => (boxed::<Combo>(&config.combo, dims, &learner, device)?, 0.0),
+        Algo::LodacO => (
+            boxed::<LodacO>(&config.lodac_o, dims, &learner, device)?,
+            0.0,
+        ),
+    })
 }
 
 struct Sink {

@@ -10,6 +10,9 @@
 //! - [`lodac_o`] — the LODAC-O baseline (O-RAAC in latent space, [`LodacOLearner`]): a BCQ-style
 //!   VAE of the behaviour actions, a perturbation actor and an IQN critic maximising `CVaR_0.7`.
 //! - [`agent`] — [`LatentAgent`], what Algorithm 1 needs from LODAC and each baseline.
+//! - [`learner`] — [`Learner`], the one [`LatentAgent`] of every offline algorithm: each algorithm
+//!   implements [`Algorithm`] (its networks, optimizers, batch sizes, update and acting) and the
+//!   learner does the rest (validation, rows to tensors, streams, checkpoints).
 //! - [`lompo`] — the LOMPO baseline in latent space ([`LompoLearner`]).
 //! - [`combo`] — the COMBO baseline in latent space ([`ComboLearner`]).
 //! - [`offline`] — Algorithm 1 around any [`LatentAgent`]: `B_latent`, `B_synthetic`, evaluation from
@@ -19,6 +22,7 @@
 
 pub mod agent;
 pub mod combo;
+pub mod learner;
 pub mod lodac;
 pub mod lodac_o;
 pub mod lompo;
@@ -29,10 +33,11 @@ pub mod shared;
 pub mod world_model;
 
 pub use agent::{LatentAgent, Metric};
-pub use combo::{ComboConfig, ComboLearner};
-pub use lodac::{LodacConfig, LodacLearner};
+pub use combo::{Combo, ComboConfig, ComboLearner};
+pub use learner::{Algorithm, Learner, Optimizers, UpdateInput};
+pub use lodac::{Lodac, LodacConfig, LodacLearner};
 pub use lodac_data::{HostBatch, ReplayBuffer};
-pub use lodac_o::{LodacOConfig, LodacOLearner};
-pub use lompo::{LompoConfig, LompoLearner};
+pub use lodac_o::{LodacO, LodacOConfig, LodacOLearner};
+pub use lompo::{Lompo, LompoConfig, LompoLearner};
 pub use sac::{SacConfig, SacLearner};
 pub use shared::{Batch, LogScalar};

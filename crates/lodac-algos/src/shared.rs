@@ -82,3 +82,50 @@ impl Batch {
 pub fn scalar(t: &Tensor<1>) -> f32 {
     t.clone().into_scalar::<f32>()
 }
+
+/// The return quantiles of both critics of `critic` at `M` actions per row and fractions shared by
+/// all rows (LODAC's and LODAC-O's `quantiles`, for tests and diagnostics).
+///
+/// # Shapes
+/// - `feat`: `[B, F]`; `actions`: `[B, M, A]` row-major; `taus`: `[N]`; returns `[2, B, M, N]`
+///   row-major
+///
+/// # Panics
+/// If `actions` is not `[B, M, action_dim]`.
+pub(crate) fn critic_quantiles(
+    critic: &lodac_nn::IqnCritic,
+    feat: Tensor<2>,
+    actions: &[f32],
+    action_dim: usize,
+    taus: &[f32],
+) -> Vec<f32> {
+    let device = feat.device();
+    let n = feat.dims()[0];
+    let m = actions.len() / (n * action_dim).max(1);
+    assert_eq!(
+        actions.len(),
+        n * m * action_dim,
+        "{} action floats is not [{n}, M, {action_dim}]",
+        actions.len(),
+    );
+    let a = Tensor::<3>::from_data(
+        TensorData::new(actions.to_vec(), [n, m, action_dim]),
+        &device,
+    );
+    let t = Tensor::<2>::from_data(TensorData::new(taus.to_vec(), [1, taus.len()]), &device);
+    lodac_nn::HostTensor::from_tensor(critic.forward(feat, a, t)).data
+}
+
+/// A sample `tanh(mean + std * noise)` of a tanh-Gaussian policy, the noise drawn from `rng`
+/// (LODAC's and COMBO's exploration actions).
+///
+/// # Shapes
+/// - `feat`: `[N, F]`; returns `[N, A]`
+pub(crate) fn sample_tanh_gaussian(
+    actor: &lodac_nn::TanhGaussianActor,
+    feat: Tensor<2>,
+    rng: &mut rand::rngs::ChaCha8Rng,
+) -> Tensor<2> {
+    let noise = lodac_nn::normal_tensor(rng, feat.dims()[0], actor.action_dim, &feat.device());
+    actor.sample(feat, noise).0
+}

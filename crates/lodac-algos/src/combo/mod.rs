@@ -17,7 +17,7 @@ pub mod learner;
 pub mod update;
 
 pub use config::ComboConfig;
-pub use learner::ComboLearner;
+pub use learner::{Combo, ComboLearner, ComboOptimizers};
 pub use update::{
     ComboNets, ComboStep, CqlBatch, CqlSamples, CqlTerms, UpdateMetrics, actor_loss,
     cql_regularizer, td_target, temperature_loss, update,

@@ -45,7 +45,7 @@ pub mod update;
 
 pub use config::{CqlPushUp, FractionKind, LodacConfig};
 pub use fractions::{Fractions, quantile_fractions, random_partition};
-pub use learner::LodacLearner;
+pub use learner::{Lodac, LodacLearner};
 pub use loss::{
     actor_objective, cql_gap, cql_penalty, lagrange_loss, quantile_huber_loss, risk_weights,
     td_target,

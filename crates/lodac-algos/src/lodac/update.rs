@@ -56,7 +56,8 @@ impl LodacNets {
     }
 }
 
-/// The three optimizers' worth of state LODAC steps besides the temperature: one Adam per module.
+/// LODAC's optimizers: one Adam per module and learned scalar.
+#[derive(Clone)]
 pub struct LodacOptimizers {
     /// Actor.
     pub actor: Adam,

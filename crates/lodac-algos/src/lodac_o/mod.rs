@@ -34,7 +34,7 @@ pub mod nets;
 pub mod update;
 
 pub use config::LodacOConfig;
-pub use learner::LodacOLearner;
+pub use learner::{LodacO, LodacOLearner};
 pub use loss::{actor_loss, critic_loss, risk_fractions, vae_loss};
 pub use nets::{ActionVae, LodacONets, PerturbationActor};
 pub use update::{

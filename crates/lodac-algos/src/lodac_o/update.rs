@@ -12,6 +12,7 @@ use super::nets::LodacONets;
 use crate::shared::Batch;
 
 /// One Adam per trained module.
+#[derive(Clone)]
 pub struct LodacOOptimizers {
     /// The VAE.
     pub vae: Adam,

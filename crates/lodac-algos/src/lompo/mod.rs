@@ -16,7 +16,7 @@ pub mod learner;
 pub mod update;
 
 pub use config::LompoConfig;
-pub use learner::LompoLearner;
+pub use learner::{Lompo, LompoLearner, LompoOptimizers};
 pub use update::{
     CriticLoss, DeterministicActor, LompoNets, UpdateMetrics, actor_loss, critic_loss, td_target,
     update,

@@ -143,6 +143,7 @@ fn learner(config: &ComboConfig, seed: u64, obs: usize, act: usize) -> ComboLear
         &SeedTree::new(seed).child("combo"),
         &default_device(),
     )
+    .expect("valid config")
 }
 
 /// `mean_k Q_k(z, a)` of the online critics at the rows of `obs` with action `action(row)`.

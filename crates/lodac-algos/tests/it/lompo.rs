@@ -93,6 +93,7 @@ fn learner(config: &LompoConfig, seed: u64, obs: usize, act: usize) -> LompoLear
         &SeedTree::new(seed).child("lompo"),
         &default_device(),
     )
+    .expect("valid config")
 }
 
 #[test]
