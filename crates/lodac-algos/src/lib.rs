@@ -15,6 +15,9 @@
 //!   learner does the rest (validation, rows to tensors, streams, checkpoints).
 //! - [`lompo`] — the LOMPO baseline in latent space ([`LompoLearner`]).
 //! - [`combo`] — the COMBO baseline in latent space ([`ComboLearner`]).
+//! - [`shared`], [`distributional`], [`twin_q`] — the building blocks more than one algorithm uses:
+//!   batches, the log-scalar, config checks; the quantile Huber loss and distributional TD target
+//!   (LODAC, LODAC-O); the MSE twin critics' loss (LOMPO, COMBO). No algorithm module imports another.
 //! - [`offline`] — Algorithm 1 around any [`LatentAgent`]: `B_latent`, `B_synthetic`, evaluation from
 //!   pixels, the resumable loop.
 //! - [`probe`] — diagnostics of a world model on a dataset: action sensitivity, errors by position in
@@ -22,6 +25,7 @@
 
 pub mod agent;
 pub mod combo;
+pub mod distributional;
 pub mod learner;
 pub mod lodac;
 pub mod lodac_o;
@@ -30,6 +34,7 @@ pub mod offline;
 pub mod probe;
 pub mod sac;
 pub mod shared;
+pub mod twin_q;
 pub mod world_model;
 
 pub use agent::{LatentAgent, Metric};

@@ -1,8 +1,8 @@
 //! The building blocks every algorithm uses (DESIGN.md section 11): the device batch of transitions,
 //! the learned log-scalar (SAC's temperature, LODAC's temperature and CQL Lagrange multiplier,
 //! COMBO's temperature), and reading one-element tensors. The host-side replay buffer is
-//! [`lodac_data::ReplayBuffer`]. What two algorithms share belongs here rather than in either of
-//! them (COMBO still borrows LOMPO's critic helpers and LODAC-O LODAC's losses: issue #17).
+//! [`lodac_data::ReplayBuffer`]. What two algorithms share belongs here (or in
+//! [`crate::distributional`] and [`crate::twin_q`]) rather than in either of them.
 
 use lodac_data::HostBatch;
 use lodac_nn::burn;
@@ -128,4 +128,30 @@ pub(crate) fn sample_tanh_gaussian(
 ) -> Tensor<2> {
     let noise = lodac_nn::normal_tensor(rng, feat.dims()[0], actor.action_dim, &feat.device());
     actor.sample(feat, noise).0
+}
+
+/// `Err` naming `key` unless `hidden` is a non-empty list of positive widths.
+pub(crate) fn check_hidden(key: &str, hidden: &[usize]) -> Result<(), String> {
+    if hidden.is_empty() || hidden.contains(&0) {
+        return Err(format!(
+            "{key} = {hidden:?}: give at least one layer, each of width >= 1"
+        ));
+    }
+    Ok(())
+}
+
+/// `Err` naming `key` unless `lo <= value <= hi` (and `value` is finite); `lo_open` excludes `lo`.
+pub(crate) fn check_range(
+    key: &str,
+    value: f64,
+    lo: f64,
+    hi: f64,
+    lo_open: bool,
+) -> Result<(), String> {
+    let above = if lo_open { value > lo } else { value >= lo };
+    if !(value.is_finite() && above && value <= hi) {
+        let open = if lo_open { "(" } else { "[" };
+        return Err(format!("{key} = {value} must be in {open}{lo}, {hi}]"));
+    }
+    Ok(())
 }

@@ -3,7 +3,7 @@
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::lompo::config::{check_hidden, check_range};
+use crate::shared::{check_hidden, check_range};
 
 /// COMBO's agent in latent space (Yu et al. 2021). There is no official COMBO code; defaults are the
 /// re-implementations' (OfflineRL-Kit `run_combo.py`, d3rlpy `COMBO`; ANCHORS.md section 5).

@@ -7,7 +7,7 @@
 //! - [`config`] — [`ComboConfig`], the `[combo]` section.
 //! - [`update`](mod@update) — [`ComboNets`] and the pure losses / update ([`td_target`], [`cql_regularizer`],
 //!   [`actor_loss`], [`temperature_loss`], [`update()`]); the TD loss is
-//!   [`lompo::critic_loss`](crate::lompo::critic_loss).
+//!   [`twin_q::critic_loss`](crate::twin_q::critic_loss).
 //! - [`learner`] — [`ComboLearner`], the [`LatentAgent`](crate::LatentAgent).
 //!
 //! See `docs/algorithms/combo.md`.

@@ -36,8 +36,8 @@ use rand::RngExt;
 use rand::rngs::ChaCha8Rng;
 
 use super::config::ComboConfig;
-use crate::lompo::update::{critic_loss, twin_mean_rows};
 use crate::shared::{Batch, LogScalar};
+use crate::twin_q::{critic_loss, twin_mean_rows};
 
 /// The networks of COMBO's agent (SAC's, with ReLU MLPs).
 #[derive(Module, Debug)]

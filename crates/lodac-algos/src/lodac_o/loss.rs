@@ -6,7 +6,7 @@
 use lodac_core::risk::RiskMeasure;
 use lodac_nn::{Tensor, TensorData};
 
-use crate::lodac::{quantile_huber_loss, td_target};
+use crate::distributional::{quantile_huber_loss, td_target};
 
 /// The BCQ / O-RAAC VAE loss (ORAAC.py, ANCHORS.md 4.3):
 ///

@@ -1,5 +1,6 @@
 //! The `[lompo]` configuration section.
 
+use crate::shared::{check_hidden, check_range};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
@@ -63,32 +64,6 @@ impl Default for LompoConfig {
             penalty_lambda: 5.0,
         }
     }
-}
-
-/// `Err` naming `key` unless `hidden` is a non-empty list of positive widths.
-pub(crate) fn check_hidden(key: &str, hidden: &[usize]) -> Result<(), String> {
-    if hidden.is_empty() || hidden.contains(&0) {
-        return Err(format!(
-            "{key} = {hidden:?}: give at least one layer, each of width >= 1"
-        ));
-    }
-    Ok(())
-}
-
-/// `Err` naming `key` unless `lo <= value <= hi` (and `value` is finite); `lo_open` excludes `lo`.
-pub(crate) fn check_range(
-    key: &str,
-    value: f64,
-    lo: f64,
-    hi: f64,
-    lo_open: bool,
-) -> Result<(), String> {
-    let above = if lo_open { value > lo } else { value >= lo };
-    if !(value.is_finite() && above && value <= hi) {
-        let open = if lo_open { "(" } else { "[" };
-        return Err(format!("{key} = {value} must be in {open}{lo}, {hi}]"));
-    }
-    Ok(())
 }
 
 impl LompoConfig {

@@ -23,6 +23,8 @@ use lodac_nn::{
 
 use super::config::LompoConfig;
 use crate::shared::Batch;
+use crate::twin_q::twin_mean_rows;
+pub use crate::twin_q::{CriticLoss, critic_loss};
 
 /// LOMPO's deterministic actor `mu(z) = tanh(MLP(z))` (ELU MLP; `ActorNetwork`, models.py:236-250).
 /// Parameters `net.*`.
@@ -107,33 +109,6 @@ pub fn td_target(
     (rewards + not_done * next_q.mul_scalar(gamma)).detach()
 }
 
-/// The critic's losses on one batch and its Q values (with gradients, for the caller to reduce).
-#[derive(Clone, Debug)]
-pub struct CriticLoss {
-    /// `mean((Q_1(z, a) - y)^2)` `[1]`.
-    pub qf1_loss: Tensor<1>,
-    /// `mean((Q_2(z, a) - y)^2)` `[1]`.
-    pub qf2_loss: Tensor<1>,
-    /// `Q_1(z, a)` `[batch, 1]`.
-    pub q1: Tensor<2>,
-    /// `Q_2(z, a)` `[batch, 1]`.
-    pub q2: Tensor<2>,
-}
-
-/// The MSE of each critic to `y` (LOMPO's critic loss is `qf1_loss + qf2_loss`).
-///
-/// # Shapes
-/// - `obs`: `[batch, F]`, `actions`: `[batch, |A|]`, `y`: `[batch, 1]`
-pub fn critic_loss(critic: &TwinQ, obs: Tensor<2>, actions: Tensor<2>, y: Tensor<2>) -> CriticLoss {
-    let (q1, q2) = critic.forward(obs, actions);
-    CriticLoss {
-        qf1_loss: (q1.clone() - y.clone()).square().mean(),
-        qf2_loss: (q2.clone() - y).square().mean(),
-        q1,
-        q2,
-    }
-}
-
 /// The actor loss `-mean min_k Q_k(z, mu(z))` (lompo.py: the minimum of the two online critics).
 ///
 /// # Shapes
@@ -166,17 +141,6 @@ pub struct UpdateMetrics {
     pub critic_grad_norm: GradNorm,
     /// Global gradient norm of the actor before clipping (LOMPO's `agent/actor_grad_norm`).
     pub actor_grad_norm: GradNorm,
-}
-
-/// `mean_k mean(Q_k)` over rows `[start, start + len)`, detached; `[1]`.
-pub(crate) fn twin_mean_rows(
-    q1: &Tensor<2>,
-    q2: &Tensor<2>,
-    start: usize,
-    len: usize,
-) -> Tensor<1> {
-    let part = |q: &Tensor<2>| q.clone().narrow(0, start, len).mean();
-    ((part(q1) + part(q2)) / 2.0).detach()
 }
 
 /// One LOMPO update on `batch` (its first `n_real` rows from `B_latent`, the rest from

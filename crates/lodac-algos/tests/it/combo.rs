@@ -15,7 +15,7 @@ use lodac_algos::combo::{
     ComboConfig, ComboLearner, CqlBatch, CqlSamples, actor_loss, cql_regularizer, td_target,
     temperature_loss,
 };
-use lodac_algos::lompo::critic_loss;
+use lodac_algos::twin_q::critic_loss;
 use lodac_algos::{Batch, LatentAgent};
 use lodac_core::SeedTree;
 use lodac_nn::{
