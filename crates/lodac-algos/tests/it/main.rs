@@ -6,6 +6,7 @@
 
 mod combo;
 mod common;
+mod contract;
 mod lodac;
 mod lodac_golden;
 mod lodac_o;

@@ -181,7 +181,7 @@ pub fn fixed_buffers(seed: u64) -> (ReplayBuffer, ReplayBuffer) {
 }
 
 /// The latent features the determinism and resume checks act on (2 rows of 3).
-const FEAT: [f32; 6] = [0.1, 0.2, 0.3, -0.4, 0.5, 0.6];
+pub const FEAT: [f32; 6] = [0.1, 0.2, 0.3, -0.4, 0.5, 0.6];
 
 /// Five updates on [`fixed_buffers`]`(data_seed)` and a rollout action: the same agent seed gives
 /// identical metrics and actions, another seed other metrics; every metric is finite and `tags` are
