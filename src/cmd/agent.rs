@@ -6,9 +6,9 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use clap::{Args, Subcommand, ValueEnum};
+use clap::{Args, Subcommand};
 use lodac_algos::offline::{OfflineRun, train_offline};
-use lodac_algos::{Algorithm, Combo, LatentAgent, Learner, Lodac, LodacO, Lompo};
+use lodac_algos::{AlgoConfigs, LatentAgent};
 use lodac_core::SeedTree;
 use lodac_data::Manifest;
 use lodac_envs::EnvConfig;
@@ -29,35 +29,7 @@ pub enum AgentCommand {
     Train(TrainArgs),
 }
 
-/// The offline algorithms (`--algo`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Algo {
-    /// LODAC: IQN critic with the CQL penalty, actor on the risk measure of `[lodac]` (CVaR_0.7).
-    Lodac,
-    /// LODAC with the risk-neutral measure (the quickstart's comparison).
-    LodacNeutral,
-    /// LOMPO: reward penalty from the prior ensemble, twin MSE critics, deterministic actor (`[lompo]`).
-    Lompo,
-    /// COMBO: SAC with a CQL regulariser on model state-actions (`[combo]`).
-    Combo,
-    /// LODAC-O: O-RAAC in latent space: IQN critic, VAE of the behaviour actions, perturbation actor
-    /// on CVaR_0.7 (`[lodac_o]`).
-    LodacO,
-}
-
-impl Algo {
-    /// The name as on the command line.
-    pub fn name(self) -> &'static str {
-        match self {
-            Algo::Lodac => "lodac",
-            Algo::LodacNeutral => "lodac-neutral",
-            Algo::Lompo => "lompo",
-            Algo::Combo => "combo",
-            Algo::LodacO => "lodac-o",
-        }
-    }
-}
+pub use lodac_algos::Algo;
 
 /// Arguments of `lodac agent train`.
 #[derive(Debug, Args)]
@@ -125,24 +97,13 @@ pub fn dataset_is_stochastic(manifest: Option<&Manifest>) -> bool {
     manifest.is_some_and(|m| m.stochastic_reward.enabled)
 }
 
-/// The configuration section an algorithm reads, as JSON (part of the pipeline's content address).
-pub fn algo_config_json(algo: Algo, config: &LodacConfig) -> anyhow::Result<serde_json::Value> {
-    Ok(match algo {
-        Algo::Lodac => serde_json::to_value(&config.lodac)?,
-        Algo::LodacNeutral => serde_json::to_value(lodac_neutral(&config.lodac))?,
-        Algo::Lompo => serde_json::to_value(&config.lompo)?,
-        Algo::Combo => serde_json::to_value(&config.combo)?,
-        Algo::LodacO => serde_json::to_value(&config.lodac_o)?,
-    })
-}
-
-/// The configuration section of `algo` (LODAC-neutral reads `[lodac]`).
-pub fn algo_section(algo: Algo) -> &'static str {
-    match algo {
-        Algo::Lodac | Algo::LodacNeutral => "lodac",
-        Algo::Lompo => "lompo",
-        Algo::Combo => "combo",
-        Algo::LodacO => "lodac_o",
+/// The algorithm sections of `config`.
+pub fn algo_configs(config: &LodacConfig) -> AlgoConfigs<'_> {
+    AlgoConfigs {
+        lodac: &config.lodac,
+        lompo: &config.lompo,
+        combo: &config.combo,
+        lodac_o: &config.lodac_o,
     }
 }
 
@@ -160,27 +121,6 @@ pub fn learning_rate_keys(table: &toml::Table, section: &str) -> Vec<String> {
         .unwrap_or_default()
 }
 
-/// `[lodac]` with the risk-neutral measure: the quickstart's baseline, identical to LODAC but for the
-/// actor's objective (the expectation of the return quantiles instead of their CVaR).
-fn lodac_neutral(config: &lodac_algos::LodacConfig) -> lodac_algos::LodacConfig {
-    lodac_algos::LodacConfig {
-        risk: lodac_core::risk::RiskMeasure::Neutral,
-        ..config.clone()
-    }
-}
-
-/// The shared learner of algorithm `A`, boxed (its config checked by [`Algorithm::new`]).
-fn boxed<A: Algorithm + 'static>(
-    config: &A::Config,
-    (feat_dim, action_dim): (usize, usize),
-    seeds: &SeedTree,
-    device: &lodac_nn::Device,
-) -> anyhow::Result<Box<dyn LatentAgent>> {
-    let agent = Learner::<A>::new(config, feat_dim, action_dim, seeds, device)
-        .map_err(anyhow::Error::msg)?;
-    Ok(Box::new(agent))
-}
-
 /// Build the agent of `algo` for features of `feat_dim` and actions of `action_dim`, its parameters
 /// and random stream from `seeds.child("learner")`. Also returns LOMPO's reward penalty `lambda` for
 /// the synthetic rollouts (0 for the other algorithms).
@@ -192,24 +132,14 @@ pub fn build_agent(
     seeds: &SeedTree,
     device: &lodac_nn::Device,
 ) -> anyhow::Result<(Box<dyn LatentAgent>, f32)> {
-    let learner = seeds.child("learner");
-    let dims = (feat_dim, action_dim);
-    Ok(match algo {
-        Algo::Lodac => (boxed::<Lodac>(&config.lodac, dims, &learner, device)?, 0.0),
-        Algo::LodacNeutral => {
-            let neutral = lodac_neutral(&config.lodac);
-            (boxed::<Lodac>(&neutral, dims, &learner, device)?, 0.0)
-        }
-        Algo::Lompo => {
-            let c = &config.lompo;
-            (boxed::<Lompo>(c, dims, &learner, device)?, c.penalty_lambda)
-        }
-        Algo::Combo => (boxed::<Combo>(&config.combo, dims, &learner, device)?, 0.0),
-        Algo::LodacO => (
-            boxed::<LodacO>(&config.lodac_o, dims, &learner, device)?,
-            0.0,
-        ),
-    })
+    algo_configs(config)
+        .build(
+            algo,
+            (feat_dim, action_dim),
+            &seeds.child("learner"),
+            device,
+        )
+        .map_err(anyhow::Error::msg)
 }
 
 struct Sink {
@@ -257,7 +187,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<PathBuf> {
     // iteration draws from its own streams (`batches.index(i)`, `rollout.index(i)`). The algorithm's
     // learning rates may change too, to continue a run that diverged from its last good checkpoint.
     let mut resumable = vec!["agent.iterations".to_string()];
-    resumable.extend(learning_rate_keys(&resolved.table, algo_section(args.algo)));
+    resumable.extend(learning_rate_keys(&resolved.table, args.algo.section()));
     let resumable: Vec<&str> = resumable.iter().map(String::as_str).collect();
     let run_dir = RunDir::open_extendable(
         &dir,

@@ -334,7 +334,7 @@ pub fn plan(args: &PipelineArgs) -> anyhow::Result<Plan> {
     for &algo in &args.algo {
         let key = serde_json::json!({
             "stage": "agent", "world_model": address(&world_model.key), "algo": algo.name(),
-            "agent": config.agent, "algorithm": crate::cmd::agent::algo_config_json(algo, &config)?,
+            "agent": config.agent, "algorithm": crate::cmd::agent::algo_configs(&config).settings_json(algo)?,
             "seed": seed,
         });
         let dir = root.join(format!("agent-{}-{}", algo.name(), address(&key)));
@@ -909,13 +909,7 @@ pub fn quickstart(args: QuickstartArgs) -> anyhow::Result<()> {
         dataset: PipelineDataset::Mixed,
         behaviour_run: None,
         dataset_dir: None,
-        algo: vec![
-            Algo::Lodac,
-            Algo::LodacNeutral,
-            Algo::Lompo,
-            Algo::Combo,
-            Algo::LodacO,
-        ],
+        algo: Algo::ALL.to_vec(),
         deterministic: true,
         deterministic_actions: false,
         until: None,

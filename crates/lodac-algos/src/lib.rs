@@ -20,6 +20,7 @@
 //!   (LODAC, LODAC-O); the MSE twin critics' loss (LOMPO, COMBO). No algorithm module imports another.
 //! - [`offline`] — Algorithm 1 around any [`LatentAgent`]: `B_latent`, `B_synthetic`, evaluation from
 //!   pixels, the resumable loop.
+//! - [`registry`] — [`Algo`], the algorithms by name (`--algo`), and building each one's agent.
 //! - [`probe`] — diagnostics of a world model on a dataset: action sensitivity, errors by position in
 //!   the episode, latent behaviour cloning (`lodac probe`).
 
@@ -32,6 +33,7 @@ pub mod lodac_o;
 pub mod lompo;
 pub mod offline;
 pub mod probe;
+pub mod registry;
 pub mod sac;
 pub mod shared;
 pub mod twin_q;
@@ -44,5 +46,6 @@ pub use lodac::{Lodac, LodacConfig, LodacLearner};
 pub use lodac_data::{HostBatch, ReplayBuffer};
 pub use lodac_o::{LodacO, LodacOConfig, LodacOLearner};
 pub use lompo::{Lompo, LompoConfig, LompoLearner};
+pub use registry::{Algo, AlgoConfigs};
 pub use sac::{SacConfig, SacLearner};
 pub use shared::{Batch, LogScalar};
