@@ -255,3 +255,46 @@ fn python_safetensors_reads_the_checkpoint() {
         Some(w.tensors().len())
     );
 }
+
+/// Every truncation of a small checkpoint, and every single-byte corruption of it (each byte set to
+/// 0xFF, then to `"`), read and loaded into a module: never a panic. A truncation is always an error
+/// that names the file; a corrupted byte is an error naming the file or, where it only changed a
+/// stored value, a load that succeeds.
+#[test]
+fn no_truncation_or_corrupted_byte_panics_the_reader() {
+    let _rng = rng_lock();
+    let device = default_device();
+    let module = MlpConfig::new(3, [4], 2).init(&device);
+    let mut w = CheckpointWriter::new(7, json!({"a": [1, 2]}));
+    w.add_module("m", &module)
+        .add_bytes("blob", b"{\"k\": 1}".to_vec());
+    let bytes = w.to_bytes().expect("serialise");
+    let read = |content: &[u8]| {
+        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            let r = CheckpointReader::from_bytes("fuzzed.safetensors".into(), content)?;
+            let _ = r.bytes("blob");
+            r.load_module("m", module.clone()).map(|_| ())
+        }))
+    };
+    for len in 0..bytes.len() {
+        match read(&bytes[..len]) {
+            Ok(Err(e)) => assert!(e.to_string().contains("fuzzed.safetensors"), "{len}: {e}"),
+            Ok(Ok(())) => panic!(
+                "a checkpoint truncated to {len} of {} bytes loaded",
+                bytes.len()
+            ),
+            Err(_) => panic!("a checkpoint truncated to {len} bytes panicked the reader"),
+        }
+    }
+    for at in 0..bytes.len() {
+        for value in [0xFF, b'"'] {
+            let mut corrupt = bytes.clone();
+            corrupt[at] = value;
+            match read(&corrupt) {
+                Ok(Err(e)) => assert!(e.to_string().contains("fuzzed.safetensors"), "{at}: {e}"),
+                Ok(Ok(())) => {}
+                Err(_) => panic!("byte {at} set to {value:#x} panicked the reader"),
+            }
+        }
+    }
+}
