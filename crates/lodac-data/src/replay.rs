@@ -197,6 +197,11 @@ impl ReplayBuffer {
     }
 
     /// Read a file written by [`save`](Self::save) for a buffer of `len` transitions.
+    ///
+    /// # Errors
+    /// `InvalidData`, naming the file, if its size is not that of `len` transitions of these dims
+    /// (truncated, or from another run), if `len` or `pos` do not fit `capacity`, or if a stored value
+    /// is NaN or infinite (a corrupted file, or one saved by a run that had already diverged).
     pub fn load(
         path: &Path,
         obs_dim: usize,
@@ -205,33 +210,50 @@ impl ReplayBuffer {
         len: usize,
         pos: usize,
     ) -> std::io::Result<Self> {
-        let mut b = Self::new(obs_dim, action_dim, capacity);
-        let expected = (len * (2 * obs_dim + action_dim + 2) * 4) as u64;
-        let actual = std::fs::metadata(path)?.len();
-        if actual != expected || len > b.capacity || pos >= b.capacity {
-            return Err(std::io::Error::new(
+        let invalid = |message: String| {
+            std::io::Error::new(
                 std::io::ErrorKind::InvalidData,
-                format!(
-                    "{}: {actual} bytes, expected {expected} for {len} transitions (obs {obs_dim}, action \
-                     {action_dim}, capacity {capacity}, position {pos}); truncated or from another run?",
-                    path.display()
-                ),
-            ));
+                format!("{}: {message}", path.display()),
+            )
+        };
+        let mut b = Self::new(obs_dim, action_dim, capacity);
+        // Checked: `len` and the dims come from a state file that may itself be corrupt.
+        let expected = obs_dim
+            .checked_mul(2)
+            .and_then(|x| x.checked_add(action_dim + 2))
+            .and_then(|row| row.checked_mul(len))
+            .and_then(|floats| floats.checked_mul(4))
+            .map(|bytes| bytes as u64);
+        let actual = std::fs::metadata(path)?.len();
+        if expected != Some(actual) || len > b.capacity || pos >= b.capacity {
+            let expected = expected.map_or("more than 2^64".to_string(), |e| e.to_string());
+            return Err(invalid(format!(
+                "{actual} bytes, expected {expected} for {len} transitions (obs {obs_dim}, action \
+                 {action_dim}, capacity {capacity}, position {pos}); truncated or from another run?"
+            )));
         }
         let mut file = std::io::BufReader::with_capacity(1 << 20, std::fs::File::open(path)?);
-        let mut read = |n: usize| -> std::io::Result<Vec<f32>> {
+        let mut read = |part: &str, n: usize| -> std::io::Result<Vec<f32>> {
             let mut bytes = vec![0u8; n * 4];
             file.read_exact(&mut bytes)?;
-            Ok(bytes
+            let values: Vec<f32> = bytes
                 .chunks_exact(4)
                 .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .collect())
+                .collect();
+            match values.iter().position(|v| !v.is_finite()) {
+                Some(i) => Err(invalid(format!(
+                    "`{part}` value {i} is {}: the file is corrupt, or the run that wrote it had \
+                     already diverged",
+                    values[i]
+                ))),
+                None => Ok(values),
+            }
         };
-        b.obs = read(len * obs_dim)?;
-        b.actions = read(len * action_dim)?;
-        b.rewards = read(len)?;
-        b.next_obs = read(len * obs_dim)?;
-        b.terminals = read(len)?;
+        b.obs = read("obs", len * obs_dim)?;
+        b.actions = read("actions", len * action_dim)?;
+        b.rewards = read("rewards", len)?;
+        b.next_obs = read("next_obs", len * obs_dim)?;
+        b.terminals = read("terminals", len)?;
         b.pos = pos;
         Ok(b)
     }

@@ -502,3 +502,56 @@ fn validate_checks_the_penalties() {
         "{err}"
     );
 }
+
+/// A saved replay or latent buffer (`ReplayBuffer::save`), truncated at every length or with any one
+/// value overwritten by NaN or infinity, or read with a corrupt transition count: always an error that
+/// names the file, never a panic or a buffer with a non-finite value in it.
+#[test]
+fn every_truncated_or_corrupted_buffer_file_is_an_error_naming_it() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("b_latent.f32");
+    let (obs, act, n) = (3, 2, 4);
+    let mut b = lodac_data::ReplayBuffer::new(obs, act, n);
+    for i in 0..n {
+        let x = i as f32;
+        b.push(
+            &[x, -x, 0.5],
+            &[0.1, -0.2],
+            x,
+            &[x + 1.0, 0.0, 1.0],
+            i == n - 1,
+        );
+    }
+    b.save(&path).expect("save");
+    let bytes = fs::read(&path).expect("read");
+    let load = |len: usize| {
+        std::panic::catch_unwind(|| lodac_data::ReplayBuffer::load(&path, obs, act, n, len, 0))
+            .expect("the reader panicked")
+    };
+    assert_eq!(load(n).expect("intact"), b);
+    let names_it = |e: std::io::Error| {
+        assert_eq!(e.kind(), std::io::ErrorKind::InvalidData, "{e}");
+        assert!(e.to_string().contains("b_latent.f32"), "{e}");
+    };
+    for cut in 0..bytes.len() {
+        fs::write(&path, &bytes[..cut]).expect("write");
+        names_it(load(n).expect_err("truncated"));
+    }
+    for word in 0..bytes.len() / 4 {
+        for bad in [f32::NAN, f32::INFINITY] {
+            let mut corrupt = bytes.clone();
+            corrupt[4 * word..4 * word + 4].copy_from_slice(&bad.to_le_bytes());
+            fs::write(&path, &corrupt).expect("write");
+            names_it(load(n).expect_err("non-finite value"));
+        }
+    }
+    fs::write(&path, &bytes).expect("write");
+    for len in [usize::MAX / 3, usize::MAX] {
+        let e = std::panic::catch_unwind(|| {
+            lodac_data::ReplayBuffer::load(&path, obs, act, usize::MAX, len, 0)
+        })
+        .expect("the reader panicked on a huge transition count")
+        .expect_err("huge count");
+        names_it(e);
+    }
+}
