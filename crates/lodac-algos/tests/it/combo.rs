@@ -258,7 +258,7 @@ fn improves_its_policy_on_a_one_step_problem() {
     );
 }
 
-fn small() -> ComboConfig {
+pub(crate) fn small() -> ComboConfig {
     ComboConfig {
         actor_hidden: vec![16],
         critic_hidden: vec![16],

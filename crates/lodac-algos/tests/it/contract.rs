@@ -6,6 +6,10 @@
 //! refused with an error that names the reason, leaving the agent as it was.
 
 use crate::common::{self, FEAT, check_resume_equals_uninterrupted, check_same_seed_same_metrics};
+// The small settings of each algorithm's own tests.
+use crate::combo::small as combo;
+use crate::lodac_o::small_config as lodac_o;
+use crate::lompo::small as lompo;
 
 use lodac_algos::agent::AgentState;
 use lodac_algos::lodac::LodacConfig;
@@ -37,41 +41,6 @@ fn lodac_neutral() -> LodacConfig {
     LodacConfig {
         risk: RiskMeasure::Neutral,
         ..lodac()
-    }
-}
-
-fn lompo() -> LompoConfig {
-    LompoConfig {
-        critic_hidden: vec![16],
-        actor_hidden: vec![16],
-        real_batch_size: 8,
-        synthetic_batch_size: 8,
-        ..LompoConfig::default()
-    }
-}
-
-fn combo() -> ComboConfig {
-    ComboConfig {
-        actor_hidden: vec![16],
-        critic_hidden: vec![16],
-        batch_size: 16,
-        cql_action_samples: 3,
-        ..ComboConfig::default()
-    }
-}
-
-fn lodac_o() -> LodacOConfig {
-    LodacOConfig {
-        vae_hidden: vec![16],
-        actor_hidden: vec![16],
-        critic_hidden: 16,
-        embedding: 8,
-        num_quantiles: 8,
-        num_target_quantiles: 6,
-        num_policy_quantiles: 4,
-        batch_real: 16,
-        batch_synthetic: 16,
-        ..LodacOConfig::default()
     }
 }
 

@@ -334,7 +334,7 @@ fn multi_step_buffer() -> ReplayBuffer {
     b
 }
 
-fn small_config() -> LodacOConfig {
+pub(crate) fn small_config() -> LodacOConfig {
     LodacOConfig {
         vae_hidden: vec![16],
         actor_hidden: vec![16],

@@ -282,7 +282,7 @@ fn improves_its_policy_on_a_one_step_problem() {
     );
 }
 
-fn small() -> LompoConfig {
+pub(crate) fn small() -> LompoConfig {
     LompoConfig {
         critic_hidden: vec![16],
         actor_hidden: vec![16],
