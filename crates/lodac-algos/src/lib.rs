@@ -2,7 +2,7 @@
 //! metrics`) plus a thin learner that owns the state.
 //!
 //! - [`sac`] — Soft Actor-Critic on low-dimensional states: the behaviour policies that generate the
-//!   expert / medium / expert_replay datasets ([`sac::train`] runs a whole training with evaluation,
+//!   expert / medium / expert_replay datasets ([`sac::train()`] runs a whole training with evaluation,
 //!   policy checkpoints, resumable checkpoints and the recorded training episodes). Its
 //!   [`ReplayBuffer`] / [`HostBatch`] / [`Batch`] also carry latent transitions for the offline agents.
 //! - [`lodac`] — LODAC's distributional actor-critic in latent space ([`LodacLearner`]): twin IQN

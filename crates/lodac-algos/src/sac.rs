@@ -5,7 +5,7 @@
 //! - [`update`] — the networks ([`SacNets`]) and the pure update functions [`update_critic`],
 //!   [`update_actor`], [`update_temperature`].
 //! - [`learner`] — [`SacLearner`]: nets, target, optimizers, the update stream; checkpoints.
-//! - [`train`] — [`train()`]: the environment loop with warm-up, evaluation, policy checkpoints, a
+//! - [`train`](mod@train) — [`train()`]: the environment loop with warm-up, evaluation, policy checkpoints, a
 //!   resumable full-state checkpoint and the recorded training episodes (see that module for the files).
 
 pub mod config;

@@ -115,7 +115,7 @@ const STATE_TOLERANCE: f32 = 1e-5;
 
 /// Re-render a recorded trajectory as an [`Episode`]: for each physics state, restore it in `env`
 /// ([`Env::set_physics_state`]), render the frame and read the state vector, which must equal the
-/// recorded state (within [`STATE_TOLERANCE`]; a mismatch means the environment is not the one that
+/// recorded state (within `STATE_TOLERANCE`; a mismatch means the environment is not the one that
 /// recorded the trajectory: other task, other version, other physics layout). Rows are in Dreamer's
 /// alignment, like [`collect_episodes`]'s; the frame size is `env`'s.
 pub fn rerender_episode(env: &mut dyn Env, rec: &RecordedEpisode) -> Result<Episode, DataError> {

@@ -21,7 +21,7 @@
 //! padding, no dilation, one group, f32; [`conv2d`] and [`conv_transpose2d`] fall back to burn's
 //! own operations for anything else, and on any backend but burn's CPU backend.
 //!
-//! A group is one sample, or several whose output planes are small (see [`group_size`]: fixed by
+//! A group is one sample, or several whose output planes are small (see `group_size`: fixed by
 //! the shapes alone). Groups run in parallel (rayon); each result is computed in a fixed order, and
 //! the weight gradient adds the groups' partial sums in order, so results do not depend on the
 //! number of threads.

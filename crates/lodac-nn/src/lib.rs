@@ -14,7 +14,7 @@
 //! - [`iqn`] — [`IqnCritic`]: twin implicit quantile critics (CODAC's `QuantileMlp`) as one batched
 //!   network.
 //! - [`noise`] — standard normal noise drawn on the host from a seeded generator.
-//! - [`ops`] — [`logsumexp`](ops::logsumexp).
+//! - [`ops`] — [`logsumexp`].
 //! - [`checkpoint`] — named modules and tensors in one safetensors file with JSON metadata, shape-checked
 //!   loading, atomic writes.
 //!

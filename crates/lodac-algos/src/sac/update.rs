@@ -54,7 +54,7 @@ impl SacNets {
     }
 }
 
-/// Losses and values of a critic update (one-element tensors; read them with [`scalar`]).
+/// Losses and values of a critic update (one-element tensors; read them with [`scalar`](crate::shared::scalar)).
 #[derive(Clone, Debug)]
 pub struct CriticMetrics {
     /// `mean((Q_1 - y)^2)`.
