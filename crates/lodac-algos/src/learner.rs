@@ -184,11 +184,6 @@ impl<A: Algorithm> Learner<A> {
         self.algo.config()
     }
 
-    /// The algorithm's derived settings.
-    pub fn algorithm(&self) -> &A {
-        &self.algo
-    }
-
     /// The update stream's position (ChaCha8 word position).
     pub fn rng_word_pos(&self) -> u128 {
         self.rng.get_word_pos()
