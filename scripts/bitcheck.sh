@@ -3,7 +3,9 @@
 # after a change) train a debug world model and each of the five agents on the same small dataset,
 # and every logged value (timings left out) is compared. Then each binary evaluates the agents the
 # *old* binary trained (3 episodes from the same seed): the reports must agree, so checkpoints written
-# before the change still load.
+# before the change still load. Last, both binaries make every kind of dataset (random, scripted, mixed,
+# and expert / medium / expert_replay from one small SAC run): the episode files must be byte-identical
+# and the manifests equal.
 #
 #   scripts/bitcheck.sh OLD_BINARY NEW_BINARY [WORK_DIR]
 set -e
@@ -20,6 +22,19 @@ for a in lodac lodac-neutral lompo combo lodac-o; do
   cp -r "$T/$a-old" "$T/$a-old-eval-new"
   "$OLD" eval --run "$T/$a-old" --episodes 3 --no-gif -q > /dev/null
   "$NEW" eval --run "$T/$a-old-eval-new" --episodes 3 --no-gif -q > /dev/null
+done
+"$OLD" behaviour train --task point_mass_risky --steps 600 --preset debug --set sac.eval_every=200 \
+  --run-dir $T/sac -q
+for b in old new; do
+  L=$OLD; [[ $b == new ]] && L=$NEW
+  for p in random scripted mixed; do
+    "$L" dataset make --task point_mass_risky --policy $p --transitions 300 --reference-episodes 2 \
+      --stochastic --out $T/ds-$p-$b -q > /dev/null
+  done
+  for k in expert medium expert_replay; do
+    "$L" dataset make --kind $k --from $T/sac --transitions 300 --reference-episodes 2 --stochastic \
+      --out $T/ds-$k-$b -q > /dev/null
+  done
 done
 python3 - "$T" <<'PY'
 import json, sys
@@ -44,5 +59,17 @@ for d in ["lodac", "lodac-neutral", "lompo", "combo", "lodac-o"]:
     b = json.load(open(f"{T}/{d}-old-eval-new/eval/report.json"))["results"]
     print(f"{d}: the old binary's checkpoint, evaluated by both: {'the same' if a == b else 'DIFFERENT'}")
     differ += a != b
+import hashlib, os
+def files(d):
+    out = {}
+    for n in sorted(os.listdir(d)):
+        if n.endswith(".npz"):
+            out[n] = hashlib.sha256(open(os.path.join(d, n), "rb").read()).hexdigest()
+    return out
+for k in ["random", "scripted", "mixed", "expert", "medium", "expert_replay"]:
+    a, b = f"{T}/ds-{k}-old", f"{T}/ds-{k}-new"
+    same = files(a) == files(b) and json.load(open(f"{a}/manifest.json")) == json.load(open(f"{b}/manifest.json"))
+    print(f"dataset {k}: {len(files(a))} episode files, {'byte-identical, same manifest' if same else 'DIFFERENT'}")
+    differ += not same
 sys.exit(1 if differ else 0)
 PY

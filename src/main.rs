@@ -5,7 +5,6 @@ mod output;
 mod cli;
 mod cmd;
 mod config;
-pub mod datasets;
 mod version;
 
 use clap::Parser;

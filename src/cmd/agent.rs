@@ -172,7 +172,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<PathBuf> {
         .dataset
         .clone()
         .unwrap_or_else(|| trained.dataset.clone());
-    let dataset = crate::datasets::load_dataset(&dataset_dir)?;
+    let dataset = lodac_algos::datasets::load_dataset(&dataset_dir)?;
     let name = format!(
         "agent-{}-{}-seed{}",
         args.algo.name(),

@@ -9,9 +9,11 @@ use lodac_eval::plot::{Marker, histogram_png, write_png};
 
 use crate::cli::ConfigArgs;
 use crate::config::resolve_args;
-use crate::datasets::{
-    Behaviour, GeneratorPolicy, MakeDatasetOptions, ReplayPart, SacKind, kind_name, make_dataset,
+use lodac_algos::datasets::{
+    Behaviour, DatasetSummary, GeneratorPolicy, MakeDatasetOptions, ReplayPart, SacKind, kind_name,
+    make_dataset,
 };
+use lodac_log::Progress;
 
 /// `lodac dataset ...`
 #[derive(Debug, Subcommand)]
@@ -116,7 +118,7 @@ pub fn run(command: DatasetCommand) -> anyhow::Result<()> {
             out!("{}", describe(&dir, &summary));
             // Inspecting old data is fine; training on it is refused (`load_dataset`).
             if let Some(manifest) = dataset.manifest()
-                && let Err(e) = crate::datasets::check_task_revision(manifest, &dir)
+                && let Err(e) = lodac_algos::datasets::check_task_revision(manifest, &dir)
             {
                 outln!("  warning: {e:#}");
             }
@@ -140,6 +142,23 @@ pub fn run(command: DatasetCommand) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// [`make_dataset`] with a progress bar on stderr over the collected transitions.
+pub fn make_dataset_with_progress(opts: &MakeDatasetOptions) -> anyhow::Result<DatasetSummary> {
+    let total = opts.transitions as u64;
+    let mut bar: Option<Progress> = None;
+    let summary = make_dataset(opts, &mut |label, n| {
+        let bar = bar.get_or_insert_with(|| Progress::new(total, label));
+        bar.set_position(n);
+        if n >= total {
+            bar.finish();
+        }
+    });
+    if let Some(bar) = bar.as_mut() {
+        bar.finish();
+    }
+    summary
+}
+
 fn make(args: MakeArgs) -> anyhow::Result<()> {
     let config = resolve_args(&args.config)?.value;
     let behaviour = match (args.policy, args.kind, args.from) {
@@ -148,8 +167,9 @@ fn make(args: MakeArgs) -> anyhow::Result<()> {
         // clap enforces exactly one of --policy and --kind, and --kind with --from.
         _ => anyhow::bail!("give either --policy, or --kind with --from"),
     };
-    let summary = make_dataset(&MakeDatasetOptions {
-        config,
+    let summary = make_dataset_with_progress(&MakeDatasetOptions {
+        seed: config.run.seed,
+        env: config.env,
         task: args.task,
         behaviour,
         transitions: args.transitions,

@@ -115,7 +115,7 @@ pub fn load_agent(run: &Path, device: &lodac_nn::Device) -> anyhow::Result<Loade
     let manifest_path = inputs.dataset.join("manifest.json");
     let manifest = if manifest_path.is_file() {
         let manifest = Manifest::read(&manifest_path)?;
-        crate::datasets::check_task_revision(&manifest, &inputs.dataset)?;
+        lodac_algos::datasets::check_task_revision(&manifest, &inputs.dataset)?;
         Some(manifest)
     } else {
         None

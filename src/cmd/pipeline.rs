@@ -19,7 +19,7 @@ use crate::cli::{ConfigArgs, RunArgs};
 use crate::cmd::agent::Algo;
 use crate::cmd::eval::{EvalArgs, EvalReport, cell};
 use crate::config::{LodacConfig, resolve_args};
-use crate::datasets::{Behaviour, GeneratorPolicy, MakeDatasetOptions, ReplayPart, SacKind};
+use lodac_algos::datasets::{Behaviour, GeneratorPolicy, MakeDatasetOptions, ReplayPart, SacKind};
 
 /// Which dataset the pipeline makes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
@@ -527,8 +527,9 @@ impl Plan {
                     }
                 };
                 let p = &self.config.pipeline;
-                let summary = crate::datasets::make_dataset(&MakeDatasetOptions {
-                    config: self.config.clone(),
+                let summary = super::dataset::make_dataset_with_progress(&MakeDatasetOptions {
+                    seed: self.config.run.seed,
+                    env: self.config.env.clone(),
                     task: Some(self.task.clone()),
                     behaviour,
                     transitions: p.dataset_transitions,
@@ -734,7 +735,7 @@ fn given_dataset_key(dir: &Path, task: &str) -> anyhow::Result<serde_json::Value
     let manifest_path = dir.join("manifest.json");
     if manifest_path.is_file() {
         let m = lodac_data::Manifest::read(&manifest_path)?;
-        crate::datasets::check_task_revision(&m, dir)?;
+        lodac_algos::datasets::check_task_revision(&m, dir)?;
         anyhow::ensure!(
             m.task == task,
             "--dataset-dir {}: a dataset of `{}`, not of --task {task}",

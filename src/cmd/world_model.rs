@@ -140,7 +140,7 @@ pub fn load_with_dataset(
 ) -> anyhow::Result<(TrainedWorldModel, lodac_data::Dataset, PathBuf)> {
     let trained = load_trained(run_dir, device)?;
     let folder = dataset.map_or_else(|| trained.dataset.clone(), Path::to_path_buf);
-    let data = crate::datasets::load_dataset(&folder)?;
+    let data = lodac_algos::datasets::load_dataset(&folder)?;
     anyhow::ensure!(
         data.action_dim() == trained.model.rssm.action_size(),
         "{}: actions of size {}, the world model {} takes {}",
@@ -262,7 +262,7 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
     let resolved = resolve_args(&args.config)?;
     let config = resolved.value.clone();
     let wm = config.world_model.clone();
-    let dataset = crate::datasets::load_dataset(&args.dataset)?;
+    let dataset = lodac_algos::datasets::load_dataset(&args.dataset)?;
     let default_name = format!(
         "world-model-{}-seed{}",
         args.dataset

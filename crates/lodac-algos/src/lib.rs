@@ -21,11 +21,14 @@
 //! - [`offline`] — Algorithm 1 around any [`LatentAgent`]: `B_latent`, `B_synthetic`, evaluation from
 //!   pixels, the resumable loop.
 //! - [`registry`] — [`Algo`], the algorithms by name (`--algo`), and building each one's agent.
+//! - [`datasets`] — making offline datasets (`lodac dataset make`): random, scripted and mixed
+//!   policies rolled out, and a SAC run's expert, medium and expert_replay data (paper App. B).
 //! - [`probe`] — diagnostics of a world model on a dataset: action sensitivity, errors by position in
 //!   the episode, latent behaviour cloning (`lodac probe`).
 
 pub mod agent;
 pub mod combo;
+pub mod datasets;
 pub mod distributional;
 pub mod learner;
 pub mod lodac;

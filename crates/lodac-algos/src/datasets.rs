@@ -7,11 +7,11 @@
 //! - `expert`: the final policy of a SAC behaviour run (the last entry of `checkpoints/policies.json`),
 //!   rolled out.
 //! - `medium`: the run's saved checkpoint whose evaluation return is closest to half the expert's
-//!   ([`select_medium`]; App. B: "training stopped when it achieves about the half performance of the
+//!   ([`select_medium`](crate::sac::run::select_medium); App. B: "training stopped when it achieves about the half performance of the
 //!   expert"), rolled out.
 //! - `expert_replay`: episodes of the expert's training run itself (App. B: "sampled from the expert
 //!   policy during the training"), i.e. the recorded training episodes `episodes/train-*.json`,
-//!   re-rendered from their physics states. [`select_replay`] picks which: by default episodes spread
+//!   re-rendered from their physics states. [`select_replay`](crate::sac::run::select_replay) picks which: by default episodes spread
 //!   evenly over the whole run, which is what a uniform draw from the run's replay buffer (capacity 1M
 //!   >= the 500K steps of the paper's SAC, so it holds every transition) sees.
 //!
@@ -32,26 +32,22 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, bail, ensure};
-use lodac_algos::sac::{EpisodeFile, PolicyIndex, PolicyIndexEntry, load_policy, policy_action};
 use lodac_core::SeedTree;
 use lodac_data::{
     BehaviourSource, DatasetKind, DatasetWriter, Episode, Manifest, PenaltySeed, Policy,
-    RecordedEpisode, ReferenceReturns, Seeds, StochasticReward, StochasticRewardInfo,
-    calibrate_r_bar, clean_rewards, collect_episodes_with_progress, mean_return, relabel,
-    rerender_episodes,
+    ReferenceReturns, Seeds, StochasticReward, StochasticRewardInfo, calibrate_r_bar,
+    clean_rewards, collect_episodes_with_progress, mean_return, relabel, rerender_episodes,
 };
-use lodac_envs::EnvConfig;
-use lodac_log::Progress;
+use lodac_envs::{EnvConfig, StochasticRewardConfig};
 use lodac_nn::{Device, HostTensor, TanhGaussianActor, Tensor, TensorData, normal_tensor};
-use sha2::{Digest, Sha256};
 
-use crate::config::LodacConfig;
-
-/// The format string of the SAC run's episode files ([`EpisodeFile::format`]).
-const EPISODE_FORMAT: &str = "lodac-sac-episode-v1";
+pub use crate::sac::run::ReplayPart;
+use crate::sac::run::{SacRun, replay_recordings, select_expert, select_medium};
+use crate::sac::{load_policy, policy_action};
 
 /// A scripted or random behaviour policy (no SAC run needed).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum GeneratorPolicy {
     /// Uniform random actions.
     Random,
@@ -65,7 +61,8 @@ pub enum GeneratorPolicy {
 }
 
 /// A dataset kind made from a SAC behaviour run (paper App. B).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum SacKind {
     /// Episodes of the run's final policy (the last entry of `checkpoints/policies.json`).
     Expert,
@@ -73,7 +70,7 @@ pub enum SacKind {
     Medium,
     /// The run's recorded training episodes (`episodes/train-*.json`), re-rendered from their physics
     /// states.
-    #[value(name = "expert_replay")]
+    #[cfg_attr(feature = "clap", value(name = "expert_replay"))]
     ExpertReplay,
 }
 
@@ -83,29 +80,6 @@ impl SacKind {
             SacKind::Expert => DatasetKind::Expert,
             SacKind::Medium => DatasetKind::Medium,
             SacKind::ExpertReplay => DatasetKind::ExpertReplay,
-        }
-    }
-}
-
-/// Which recorded training episodes `expert_replay` takes ([`select_replay`]).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
-pub enum ReplayPart {
-    /// Episodes evenly spread over the whole run, first to last: what a uniform sample of a replay
-    /// buffer holding the whole run contains (the default).
-    #[default]
-    Spread,
-    /// The first episodes of the run (warm-up and early learning).
-    First,
-    /// The last episodes of the run: a replay buffer of `transitions` capacity at the end of training.
-    Last,
-}
-
-impl ReplayPart {
-    fn name(self) -> &'static str {
-        match self {
-            ReplayPart::Spread => "spread",
-            ReplayPart::First => "first",
-            ReplayPart::Last => "last",
         }
     }
 }
@@ -127,10 +101,12 @@ pub enum Behaviour {
 /// Everything [`make_dataset`] needs.
 #[derive(Clone, Debug)]
 pub struct MakeDatasetOptions {
-    /// The resolved configuration: `run.seed`, `env` (task, image size, wrappers; for the SAC kinds only
-    /// `image_size` and `stochastic_reward`'s lambda, p0, r_bar are used, the rest is the run's).
-    pub config: LodacConfig,
-    /// The task; `None`: the SAC run's task, or `config.env.task` for a random / scripted policy. With
+    /// The master seed (`run.seed`): the dataset's streams are its `dataset/...` children.
+    pub seed: u64,
+    /// The environment (task, image size, wrappers; for the SAC kinds only `image_size` and
+    /// `stochastic_reward`'s lambda, p0, r_bar are used, the rest is the run's).
+    pub env: EnvConfig,
+    /// The task; `None`: the SAC run's task, or `env.task` for a random / scripted policy. With
     /// a SAC run it must be the run's.
     pub task: Option<String>,
     /// The behaviour data.
@@ -164,245 +140,11 @@ pub struct DatasetSummary {
     pub total_secs: f64,
 }
 
-/// A SAC behaviour run directory, checked: `checkpoints/policies.json` exists, parses and has at
-/// least one entry.
-#[derive(Clone, Debug)]
-pub struct SacRun {
-    /// The run directory.
-    pub dir: PathBuf,
-    /// Its policy index.
-    pub index: PolicyIndex,
-}
-
-impl SacRun {
-    /// Open `dir`, with errors naming what is missing.
-    pub fn open(dir: &Path) -> anyhow::Result<Self> {
-        ensure!(
-            dir.is_dir(),
-            "SAC run directory {} does not exist (make one with `lodac behaviour train --run-dir ...`)",
-            dir.display()
-        );
-        let path = dir.join("checkpoints").join("policies.json");
-        ensure!(
-            path.is_file(),
-            "{} has no checkpoints/policies.json: not a `lodac behaviour train` run, or it has not \
-             reached its first evaluation yet",
-            dir.display()
-        );
-        let text = std::fs::read_to_string(&path)
-            .with_context(|| format!("reading {}", path.display()))?;
-        let index: PolicyIndex =
-            serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
-        ensure!(
-            !index.policies.is_empty(),
-            "{} lists no policy checkpoint",
-            path.display()
-        );
-        Ok(Self {
-            dir: dir.to_path_buf(),
-            index,
-        })
-    }
-
-    /// The file of a policy checkpoint.
-    pub fn policy_path(&self, entry: &PolicyIndexEntry) -> PathBuf {
-        self.dir.join("checkpoints").join(&entry.file)
-    }
-}
-
-/// The expert: the run's final policy, the last entry of `policies.json`.
-pub fn select_expert(index: &PolicyIndex) -> anyhow::Result<&PolicyIndexEntry> {
-    index
-        .policies
-        .last()
-        .context("the policy index lists no checkpoint: there is no expert")
-}
-
-/// The medium policy (paper App. B): among the checkpoints saved before the final one, the one whose
-/// mean evaluation return is closest to half the final (expert) policy's. The expert itself is not a
-/// candidate, so an index needs at least two entries. On a tie the earlier checkpoint wins (fixed
-/// order, so the choice is reproducible).
-pub fn select_medium(index: &PolicyIndex) -> anyhow::Result<&PolicyIndexEntry> {
-    let expert = select_expert(index)?;
-    let earlier = &index.policies[..index.policies.len() - 1];
-    ensure!(
-        !earlier.is_empty(),
-        "the policy index has only the final checkpoint (step {}): a medium policy needs an earlier \
-         evaluated checkpoint (train with a smaller `sac.eval_every`)",
-        expert.step
-    );
-    let target = 0.5 * expert.eval_return_mean;
-    let mut best = &earlier[0];
-    for entry in &earlier[1..] {
-        if (entry.eval_return_mean - target).abs() < (best.eval_return_mean - target).abs() {
-            best = entry;
-        }
-    }
-    Ok(best)
-}
-
-/// Which recorded episodes (indices into `lens`, the transitions of each in run order) make up an
-/// `expert_replay` dataset of `transitions` transitions: the fewest episodes of `part` whose total
-/// reaches `transitions`, in run order (the caller cuts the last one to the exact count). Errors when
-/// the run holds fewer transitions than asked: a smaller dataset would silently break comparisons
-/// between datasets.
-///
-/// [`ReplayPart::Spread`] takes `k` episodes at the midpoints of `k` equal slices of the run,
-/// `floor((2i + 1) n / 2k)`, with the smallest `k` that reaches the count.
-pub fn select_replay(
-    lens: &[usize],
-    transitions: usize,
-    part: ReplayPart,
-) -> anyhow::Result<Vec<usize>> {
-    ensure!(transitions > 0, "a dataset needs at least one transition");
-    let available: usize = lens.iter().sum();
-    ensure!(
-        available >= transitions,
-        "the run recorded {available} transitions in {} training episodes, fewer than the {transitions} \
-         asked for (ask for fewer, or train longer)",
-        lens.len()
-    );
-    let n = lens.len();
-    let take_until = |order: &mut dyn Iterator<Item = usize>| {
-        let mut picked = Vec::new();
-        let mut total = 0;
-        for i in order {
-            if total >= transitions {
-                break;
-            }
-            total += lens[i];
-            picked.push(i);
-        }
-        picked
-    };
-    Ok(match part {
-        ReplayPart::First => take_until(&mut (0..n)),
-        ReplayPart::Last => {
-            let mut picked = take_until(&mut (0..n).rev());
-            picked.reverse();
-            picked
-        }
-        ReplayPart::Spread => {
-            let pick =
-                |k: usize| -> Vec<usize> { (0..k).map(|i| (2 * i + 1) * n / (2 * k)).collect() };
-            // k = n picks every episode, which reaches the count (checked above).
-            let k = (1..=n)
-                .find(|&k| pick(k).iter().map(|&i| lens[i]).sum::<usize>() >= transitions)
-                .unwrap_or(n);
-            pick(k)
-        }
-    })
-}
-
-/// `sha256:{hex}` of a file's bytes.
-pub fn sha256_file(path: &Path) -> anyhow::Result<String> {
-    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-    Ok(format!("sha256:{}", hex(&Sha256::digest(&bytes))))
-}
-
-fn hex(bytes: &[u8]) -> String {
-    bytes.iter().map(|b| format!("{b:02x}")).collect()
-}
-
-/// The recorded training episode files of a run, `episodes/train-*.json`, in run order.
-fn episode_files(run: &SacRun) -> anyhow::Result<Vec<PathBuf>> {
-    let dir = run.dir.join("episodes");
-    ensure!(
-        dir.is_dir(),
-        "{} has no episodes/ folder: expert_replay needs the training episodes `lodac behaviour train` records",
-        run.dir.display()
-    );
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .with_context(|| format!("listing {}", dir.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            p.file_name().is_some_and(|n| {
-                let n = n.to_string_lossy();
-                n.starts_with("train-") && n.ends_with(".json")
-            })
-        })
-        .collect();
-    // Zero-padded indices: name order is run order.
-    files.sort();
-    ensure!(
-        !files.is_empty(),
-        "{} holds no recorded training episode (train-*.json)",
-        dir.display()
-    );
-    Ok(files)
-}
-
-/// Parse and check one recorded training episode (`bytes` of the file at `path`).
-fn parse_episode_file(path: &Path, bytes: &[u8], task: &str) -> anyhow::Result<EpisodeFile> {
-    let file: EpisodeFile =
-        serde_json::from_slice(bytes).with_context(|| format!("parsing {}", path.display()))?;
-    ensure!(
-        file.format == EPISODE_FORMAT,
-        "{}: format `{}`, expected `{EPISODE_FORMAT}`",
-        path.display(),
-        file.format
-    );
-    ensure!(
-        file.task == task,
-        "{}: recorded on task `{}`, not `{task}`",
-        path.display(),
-        file.task
-    );
-    Ok(file)
-}
-
-/// The recorded training episodes an `expert_replay` dataset is made of ([`select_replay`] over all of
-/// the run's), as re-rendering input; records in `info` which files were used and their hash.
-fn replay_recordings(
-    run: &SacRun,
-    task: &str,
-    transitions: usize,
-    part: ReplayPart,
-    info: &mut BehaviourSource,
-) -> anyhow::Result<Vec<RecordedEpisode>> {
-    let read =
-        |path: &Path| std::fs::read(path).with_context(|| format!("reading {}", path.display()));
-    let files = episode_files(run)?;
-    let mut lens = Vec::with_capacity(files.len());
-    for f in &files {
-        lens.push(parse_episode_file(f, &read(f)?, task)?.actions.len());
-    }
-    let picked = select_replay(&lens, transitions, part)?;
-    let mut recorded = Vec::with_capacity(picked.len());
-    let mut digest = Sha256::new();
-    for &i in &picked {
-        let path = &files[i];
-        let name = path
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        let bytes = read(path)?;
-        digest.update(name.as_bytes());
-        digest.update([0u8]);
-        digest.update(Sha256::digest(&bytes));
-        let file = parse_episode_file(path, &bytes, task)?;
-        recorded.push(RecordedEpisode {
-            source: path.display().to_string(),
-            physics_states: file.physics_states,
-            states: file.states,
-            actions: file.actions,
-            // The task's own reward: a training-time stochastic wrapper is not kept.
-            rewards: file.rewards_clean,
-            terminated: file.terminated,
-        });
-        info.episode_files.push(name);
-    }
-    info.actions = "recorded".into();
-    info.replay_part = Some(part.name().into());
-    info.episodes_available = Some(files.len());
-    info.episodes_sha256 = Some(format!("sha256:{}", hex(&digest.finalize())));
-    tracing::info!(
-        "expert_replay: {} of {} recorded training episodes ({})",
-        picked.len(),
-        files.len(),
-        part.name()
-    );
-    Ok(recorded)
+/// `sha256:{hex}` of a file's bytes (the manifest's `behaviour_checkpoint`).
+fn prefixed_sha256_file(path: &Path) -> anyhow::Result<String> {
+    let hex =
+        lodac_core::fs::sha256_file(path).with_context(|| format!("reading {}", path.display()))?;
+    Ok(format!("sha256:{hex}"))
 }
 
 /// The environment a behaviour policy acted in, from its checkpoint's metadata, rendered at
@@ -465,16 +207,20 @@ fn sampled_action(
 
 /// Make a dataset: roll the behaviour out (or re-render the recorded training episodes), measure the
 /// reference returns, relabel with App. B if asked, and write the folder and `manifest.json`
-/// atomically. See the module docs for the behaviour kinds and the environment used.
-pub fn make_dataset(opts: &MakeDatasetOptions) -> anyhow::Result<DatasetSummary> {
+/// atomically. See the module docs for the behaviour kinds and the environment used. `progress` is
+/// called with a label (`"medium walker_walk"`) and the transitions collected so far (of
+/// `opts.transitions`).
+pub fn make_dataset(
+    opts: &MakeDatasetOptions,
+    progress: &mut dyn FnMut(&str, u64),
+) -> anyhow::Result<DatasetSummary> {
     let started = Instant::now();
-    let config = &opts.config;
     ensure!(opts.transitions > 0, "--transitions must be at least 1");
     ensure!(
         opts.reference_episodes > 0,
         "--reference-episodes must be at least 1"
     );
-    let seeds = SeedTree::new(config.run.seed);
+    let seeds = SeedTree::new(opts.seed);
     let data_seeds = seeds.child("dataset");
     let reference = seeds.child("reference");
     let device = lodac_nn::default_device();
@@ -490,16 +236,16 @@ pub fn make_dataset(opts: &MakeDatasetOptions) -> anyhow::Result<DatasetSummary>
     let mut episodes: Vec<Episode> = match &opts.behaviour {
         Behaviour::Policy(policy) => {
             kind = DatasetKind::Other;
-            task = opts.task.clone().unwrap_or_else(|| config.env.task.clone());
-            let mut env = config.env.clone();
+            task = opts.task.clone().unwrap_or_else(|| opts.env.task.clone());
+            let mut env = opts.env.clone();
             env.task = task.clone();
             // Generation records the task's own rewards; App. B is applied offline below.
             env.stochastic_reward.enabled = false;
             env_config = env;
             let make_env = || lodac_envs::make(&task, &env_config);
             let action_dim = make_env()?.action_spec().dim;
-            let mut bar = Progress::new(opts.transitions as u64, format!("dataset {task}"));
-            let episodes = match policy {
+            let label = format!("dataset {task}");
+            match policy {
                 GeneratorPolicy::Random => collect_episodes_with_progress(
                     make_env,
                     |i| -> Policy {
@@ -510,7 +256,7 @@ pub fn make_dataset(opts: &MakeDatasetOptions) -> anyhow::Result<DatasetSummary>
                     },
                     opts.transitions,
                     &data_seeds,
-                    &mut |n| bar.set_position(n as u64),
+                    &mut |n| progress(&label, n as u64),
                 )?,
                 GeneratorPolicy::Mixed => {
                     let variants = lodac_envs::scripted_variants(&task);
@@ -536,7 +282,7 @@ pub fn make_dataset(opts: &MakeDatasetOptions) -> anyhow::Result<DatasetSummary>
                         },
                         opts.transitions,
                         &data_seeds,
-                        &mut |n| bar.set_position(n as u64),
+                        &mut |n| progress(&label, n as u64),
                     )?
                 }
                 GeneratorPolicy::Scripted => {
@@ -547,12 +293,10 @@ pub fn make_dataset(opts: &MakeDatasetOptions) -> anyhow::Result<DatasetSummary>
                         |_| Box::new(scripted),
                         opts.transitions,
                         &data_seeds,
-                        &mut |n| bar.set_position(n as u64),
+                        &mut |n| progress(&label, n as u64),
                     )?
                 }
-            };
-            bar.finish();
-            episodes
+            }
         }
         Behaviour::Sac {
             kind: sac_kind,
@@ -581,14 +325,14 @@ pub fn make_dataset(opts: &MakeDatasetOptions) -> anyhow::Result<DatasetSummary>
             let (actor, meta) = load_policy(&expert_path, &device)
                 .with_context(|| format!("loading the expert policy {}", expert_path.display()))?;
             let what = expert_path.display().to_string();
-            env_config = run_env(&meta, &config.env, &what)?;
+            env_config = run_env(&meta, &opts.env, &what)?;
             ensure!(
                 env_config.task == task,
                 "{what}: trained on task `{}`, but the run's policies.json says `{task}`",
                 env_config.task
             );
             let acting_path = run.policy_path(acting);
-            behaviour_checkpoint = Some(sha256_file(&acting_path)?);
+            behaviour_checkpoint = Some(prefixed_sha256_file(&acting_path)?);
             let make_env = || lodac_envs::make(&task, &env_config);
             let action_dim = make_env()?.action_spec().dim;
             let mut info = BehaviourSource {
@@ -612,10 +356,7 @@ pub fn make_dataset(opts: &MakeDatasetOptions) -> anyhow::Result<DatasetSummary>
                 episode_files: Vec::new(),
                 episodes_sha256: None,
             };
-            let mut bar = Progress::new(
-                opts.transitions as u64,
-                format!("{} {task}", kind_name(kind)),
-            );
+            let label = format!("{} {task}", kind_name(kind));
             let episodes = match sac_kind {
                 SacKind::Expert | SacKind::Medium => {
                     let acting_actor = if *sac_kind == SacKind::Medium {
@@ -654,7 +395,7 @@ pub fn make_dataset(opts: &MakeDatasetOptions) -> anyhow::Result<DatasetSummary>
                         },
                         opts.transitions,
                         &data_seeds,
-                        &mut |n| bar.set_position(n as u64),
+                        &mut |n| progress(&label, n as u64),
                     )?
                 }
                 SacKind::ExpertReplay => {
@@ -666,11 +407,10 @@ pub fn make_dataset(opts: &MakeDatasetOptions) -> anyhow::Result<DatasetSummary>
                         &mut info,
                     )?;
                     rerender_episodes(make_env, &recorded, opts.transitions, &mut |n| {
-                        bar.set_position(n as u64)
+                        progress(&label, n as u64)
                     })?
                 }
             };
-            bar.finish();
             source = Some(info);
             expert_actor = Some(actor);
             episodes
@@ -717,11 +457,16 @@ pub fn make_dataset(opts: &MakeDatasetOptions) -> anyhow::Result<DatasetSummary>
     };
 
     let stochastic = if opts.stochastic {
-        relabel_app_b(&mut episodes, config, &data_seeds)?
+        relabel_app_b(
+            &mut episodes,
+            &opts.env.stochastic_reward,
+            opts.seed,
+            &data_seeds,
+        )?
     } else {
         StochasticRewardInfo {
-            lambda: config.env.stochastic_reward.lambda,
-            p0: config.env.stochastic_reward.p0,
+            lambda: opts.env.stochastic_reward.lambda,
+            p0: opts.env.stochastic_reward.p0,
             ..StochasticRewardInfo::default()
         }
     };
@@ -731,7 +476,7 @@ pub fn make_dataset(opts: &MakeDatasetOptions) -> anyhow::Result<DatasetSummary>
         writer.push(episode)?;
     }
     let seeds_record = Seeds {
-        master: config.run.seed,
+        master: opts.seed,
         streams: seeds.used_streams(),
     };
     let mut manifest = Manifest::describe(&task, kind, seeds_record, &episodes)?;
@@ -788,10 +533,10 @@ pub fn check_task_revision(manifest: &Manifest, dir: &Path) -> anyhow::Result<()
 /// calibrated on these episodes; the draws come from the `dataset/penalty` stream.
 fn relabel_app_b(
     episodes: &mut [Episode],
-    config: &LodacConfig,
+    sr: &StochasticRewardConfig,
+    master_seed: u64,
     data_seeds: &SeedTree,
 ) -> anyhow::Result<StochasticRewardInfo> {
-    let sr = &config.env.stochastic_reward;
     let (r_bar, calibrated) = match sr.r_bar {
         Some(r_bar) => (r_bar, false),
         None => (calibrate_r_bar(&clean_rewards(episodes))?.r_bar, true),
@@ -819,7 +564,7 @@ fn relabel_app_b(
         lambda: sr.lambda,
         p0: sr.p0,
         penalty_seed: Some(PenaltySeed {
-            master: config.run.seed,
+            master: master_seed,
             path: penalty.path().to_string(),
         }),
         fraction_above: Some(stats.fraction_above),
@@ -834,118 +579,5 @@ pub fn kind_name(kind: DatasetKind) -> &'static str {
         DatasetKind::Medium => "medium",
         DatasetKind::ExpertReplay => "expert_replay",
         DatasetKind::Other => "other",
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn entry(step: u64, ret: f64) -> PolicyIndexEntry {
-        PolicyIndexEntry {
-            step,
-            file: format!("policy-{step:08}.safetensors"),
-            eval_return_mean: ret,
-            eval_return_std: 0.0,
-            eval_returns: vec![ret],
-        }
-    }
-
-    fn index(returns: &[f64]) -> PolicyIndex {
-        PolicyIndex {
-            task: "point_mass_risky".into(),
-            eval_seeds: vec![1],
-            policies: returns
-                .iter()
-                .enumerate()
-                .map(|(i, &r)| entry(100 * (i as u64 + 1), r))
-                .collect(),
-        }
-    }
-
-    #[test]
-    fn medium_is_the_earlier_checkpoint_closest_to_half_the_expert() {
-        // Expert 800: half is 400; 380 (step 300) is closer than 450 (step 400).
-        let idx = index(&[10.0, 200.0, 380.0, 450.0, 700.0, 800.0]);
-        assert_eq!(select_expert(&idx).expect("expert").step, 600);
-        assert_eq!(select_medium(&idx).expect("medium").step, 300);
-        // Not monotone training: a late dip closest to half still wins.
-        let idx = index(&[100.0, 900.0, 510.0, 1000.0]);
-        assert_eq!(select_medium(&idx).expect("medium").step, 300);
-    }
-
-    #[test]
-    fn medium_tie_takes_the_earlier_checkpoint() {
-        // 300 and 500 are both 100 away from 400.
-        let idx = index(&[300.0, 500.0, 800.0]);
-        assert_eq!(select_medium(&idx).expect("medium").step, 100);
-        let idx = index(&[500.0, 300.0, 800.0]);
-        assert_eq!(select_medium(&idx).expect("medium").step, 100);
-    }
-
-    #[test]
-    fn medium_never_picks_the_expert_itself() {
-        // The final policy is not a candidate, even when no earlier one is close to half of it.
-        let idx = index(&[0.0, 1000.0]);
-        assert_eq!(select_medium(&idx).expect("medium").step, 100);
-        let idx = index(&[-20.0, -10.0]);
-        // Half of -10 is -5; -20 is the only earlier checkpoint.
-        assert_eq!(select_medium(&idx).expect("medium").step, 100);
-    }
-
-    #[test]
-    fn medium_of_a_single_or_empty_index_is_an_error() {
-        let err = select_medium(&index(&[5.0])).expect_err("single");
-        assert!(
-            err.to_string().contains("only the final checkpoint"),
-            "{err}"
-        );
-        let err = select_medium(&index(&[])).expect_err("empty");
-        assert!(err.to_string().contains("no checkpoint"), "{err}");
-        assert!(select_expert(&index(&[])).is_err());
-    }
-
-    #[test]
-    fn replay_parts_pick_enough_episodes_in_run_order() {
-        let lens = [10, 10, 10, 10, 10, 10, 10, 10, 10, 10];
-        assert_eq!(
-            select_replay(&lens, 25, ReplayPart::First).expect("first"),
-            vec![0, 1, 2]
-        );
-        assert_eq!(
-            select_replay(&lens, 25, ReplayPart::Last).expect("last"),
-            vec![7, 8, 9]
-        );
-        // Three episodes at the midpoints of three slices of ten.
-        assert_eq!(
-            select_replay(&lens, 25, ReplayPart::Spread).expect("spread"),
-            vec![1, 5, 8]
-        );
-        assert_eq!(
-            select_replay(&lens, 30, ReplayPart::Spread).expect("exact"),
-            vec![1, 5, 8]
-        );
-        assert_eq!(
-            select_replay(&lens, 100, ReplayPart::Spread).expect("all"),
-            (0..10).collect::<Vec<_>>()
-        );
-        // Unequal lengths: spread grows k until the picked episodes hold enough.
-        let lens = [1, 100, 1, 1];
-        assert_eq!(
-            select_replay(&lens, 50, ReplayPart::Spread).expect("spread"),
-            vec![1, 3]
-        );
-    }
-
-    #[test]
-    fn replay_with_too_few_transitions_is_an_error() {
-        let err = select_replay(&[10, 10], 21, ReplayPart::Spread).expect_err("too many");
-        let msg = err.to_string();
-        assert!(
-            msg.contains("20 transitions in 2 training episodes") && msg.contains("21"),
-            "{msg}"
-        );
-        assert!(select_replay(&[10], 0, ReplayPart::First).is_err());
-        assert!(select_replay(&[], 1, ReplayPart::Last).is_err());
     }
 }
