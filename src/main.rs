@@ -32,10 +32,26 @@ fn main() -> std::process::ExitCode {
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(error) => {
-            eprintln!("error: {error:#}");
+            let message = format!("{error:#}");
+            eprintln!("error: {message}");
+            if disk_full(&message) {
+                eprintln!(
+                    "hint: the disk is full. What was written before this error is intact (every \
+                     checkpoint, dataset and report is written atomically): free some space and run \
+                     the same command again, with --resume for `train` commands (they continue from \
+                     their last checkpoint)"
+                );
+            }
             std::process::ExitCode::FAILURE
         }
     }
+}
+
+/// Whether an error message reports ENOSPC. The I/O errors are kept in the messages of the errors
+/// that name their files (not as `source`s, which `{:#}` would print twice), so the OS's own words
+/// are what is left to recognise; ENOSPC is 28 on Linux and macOS.
+fn disk_full(message: &str) -> bool {
+    message.contains("(os error 28)")
 }
 
 /// Log to stderr: `-q` warnings only, default info, `-v` debug, `-vv` trace; `RUST_LOG` overrides.

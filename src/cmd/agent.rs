@@ -235,6 +235,9 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<PathBuf> {
             run_dir.path(),
         ))?;
         Metrics::resume(run_dir.path(), r.meta().step)?
+    } else if run_dir.resumed() {
+        // Interrupted before its first checkpoint: it starts over, and so do its logs.
+        Metrics::start_over(run_dir.path())?
     } else {
         Metrics::create(run_dir.path())?
     };

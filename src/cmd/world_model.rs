@@ -319,6 +319,9 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
             .load(&checkpoint)
             .with_context(|| format!("resuming from {}", checkpoint.display()))?;
         Metrics::resume(run_dir.path(), learner.step)?
+    } else if run_dir.resumed() {
+        // Interrupted before its first checkpoint: it starts over, and so do its logs.
+        Metrics::start_over(run_dir.path())?
     } else {
         Metrics::create(run_dir.path())?
     };

@@ -1,6 +1,6 @@
 //! kill -9 anywhere (issue #18): a `debug` pipeline with all five agents is SIGKILLed at random
 //! moments and at moments it writes a file, rerun after each kill, and finally run to its end. Every
-//! `metrics.csv` (its throughput columns aside), every `returns.csv`, every evaluation
+//! `metrics.csv` and `metrics.jsonl` (their wall-clock values aside), every `returns.csv`, every evaluation
 //! report, every checkpoint and buffer file, the dataset and the printed results table must then
 //! equal an uninterrupted run's, byte for byte, and no temporary file may be left behind.
 //!
@@ -102,7 +102,7 @@ fn temporaries(root: &Path) -> Vec<PathBuf> {
 }
 
 /// The files the comparison reads, by relative path: what a later stage, a resume or a user reads.
-/// Logs with wall-clock content (`run.json`, event files, `metrics.jsonl`) and images are left out.
+/// Logs with only wall-clock content (`run.json`) or no text form (event files, images) are left out.
 /// Each is put in a canonical form first ([`canonical`]).
 fn compared(root: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
     files(root)
@@ -114,6 +114,7 @@ fn compared(root: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
                 && (matches!(
                     name,
                     "metrics.csv"
+                        | "metrics.jsonl"
                         | "returns.csv"
                         | "report.json"
                         | "manifest.json"
@@ -133,6 +134,8 @@ fn compared(root: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
 
 /// What must be equal in a file, whatever the process and folder that wrote it:
 /// - `metrics.csv`: without its throughput columns ([`without_wall_clock`]);
+/// - `metrics.jsonl`: each line's step, tag and value, without the wall time and throughput tags
+///   ([`jsonl_without_wall_clock`]);
 /// - a checkpoint (`.safetensors`): every float tensor's name, dtype, shape and bytes, and the metadata
 ///   but for `param_ids`. burn numbers parameters per process, so the ids, and the Adam moment blobs
 ///   (`U8` tensors) keyed by them, differ between any two processes; the blobs' names are compared,
@@ -144,6 +147,9 @@ fn canonical(path: &Path, bytes: Vec<u8>, root: &Path) -> Vec<u8> {
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
     if name == "metrics.csv" {
         return without_wall_clock(&bytes);
+    }
+    if name == "metrics.jsonl" {
+        return jsonl_without_wall_clock(&bytes, path);
     }
     if name.ends_with(".safetensors") {
         return safetensors_content(&bytes, path, root);
@@ -248,6 +254,21 @@ fn without_wall_clock(csv: &[u8]) -> Vec<u8> {
     for line in lines {
         out.push('\n');
         out.push_str(&pick(line));
+    }
+    out.into_bytes()
+}
+
+/// `metrics.jsonl` as `step tag value` lines, without the wall time and the throughput tags.
+fn jsonl_without_wall_clock(jsonl: &[u8], path: &Path) -> Vec<u8> {
+    let mut out = String::new();
+    for line in String::from_utf8_lossy(jsonl).lines() {
+        let v: serde_json::Value = serde_json::from_str(line)
+            .unwrap_or_else(|e| panic!("{}: a line is not JSON ({e}): {line}", path.display()));
+        let tag = v["tag"].as_str().unwrap_or("");
+        if tag.ends_with("_per_sec") || tag == "charts/sps" {
+            continue;
+        }
+        out.push_str(&format!("{} {tag} {}\n", v["step"], v["value"]));
     }
     out.into_bytes()
 }

@@ -29,6 +29,23 @@ fn losses(dir: &Path) -> Vec<String> {
         .collect()
 }
 
+/// `(step, tag, value)` of every line of metrics.jsonl but the wall-clock ones (the wall time and
+/// `steps_per_sec`).
+fn jsonl_values(dir: &Path) -> Vec<(u64, String, String)> {
+    let text = std::fs::read_to_string(dir.join("metrics.jsonl")).expect("metrics.jsonl");
+    text.lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).expect("a JSON line"))
+        .filter(|v| !v["tag"].as_str().unwrap_or("").contains("steps_per_sec"))
+        .map(|v| {
+            (
+                v["step"].as_u64().expect("step"),
+                v["tag"].as_str().expect("tag").to_string(),
+                v["value"].to_string(),
+            )
+        })
+        .collect()
+}
+
 /// The model tensors (`wm.*`) of a safetensors checkpoint, by name. The rest of the file differs
 /// between runs: its header records the parameters' ids (per process), and the optimizer blob is keyed
 /// by them.
@@ -51,6 +68,27 @@ fn model_tensors(path: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
             (name.clone(), data[a..b].to_vec())
         })
         .collect()
+}
+
+/// A run stopped before its first checkpoint (here: its checkpoint removed, as if it had been killed
+/// before writing it, or the disk was full) starts over on `--resume`, and so do its logs: nothing
+/// logged by the first attempt is left twice (issue #18: this duplicated every metrics.jsonl line).
+#[test]
+fn a_run_resumed_before_its_first_checkpoint_logs_as_an_uninterrupted_one() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let data = tmp.path().join("data");
+    make_random_dataset(&data, 300, 2);
+    let data = data.to_str().expect("utf8");
+    let whole = tmp.path().join("whole");
+    common::train_debug_world_model(data, whole.to_str().expect("utf8"));
+    let parts = tmp.path().join("parts");
+    let train = debug_world_model_args(data, parts.to_str().expect("utf8"));
+    ok(lodac(&[&train[..], &["--stop-after", "13"]].concat()));
+    std::fs::remove_file(parts.join("checkpoints/world_model.safetensors")).expect("remove");
+    assert!(jsonl_values(&parts).len() > 13, "the first attempt logged");
+    ok(lodac(&[&train[..], &["--resume"]].concat()));
+    assert_eq!(losses(&parts), losses(&whole));
+    assert_eq!(jsonl_values(&parts), jsonl_values(&whole));
 }
 
 #[test]
@@ -90,6 +128,7 @@ fn trains_checkpoints_and_resumes_exactly() {
         rows,
         "resumed metrics differ from the uninterrupted run"
     );
+    assert_eq!(jsonl_values(&parts), jsonl_values(&whole));
     let weights = |dir: &Path| model_tensors(&dir.join("checkpoints/world_model.safetensors"));
     assert!(weights(&whole).len() > 10, "model tensors found");
     assert!(weights(&parts) == weights(&whole), "resumed weights differ");

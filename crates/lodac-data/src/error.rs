@@ -10,13 +10,13 @@ use thiserror::Error;
 #[derive(Debug, Error)]
 pub enum DataError {
     /// A file or folder could not be read or written.
-    #[error("{}: {source}", .path.display())]
+    #[error("{}: {error}", .path.display())]
     Io {
         /// The file or folder.
         path: PathBuf,
-        /// The underlying error.
-        #[source]
-        source: io::Error,
+        /// The underlying error (shown in the message, so not also a `source`: a `{:#}` chain would
+        /// print it twice).
+        error: io::Error,
     },
     /// The file is not a readable zip archive (truncated, corrupt central directory, not a zip).
     #[error("{}: not a valid .npz archive: {message}", .path.display())]
@@ -164,7 +164,7 @@ impl DataError {
     pub(crate) fn io(path: &Path, source: io::Error) -> Self {
         Self::Io {
             path: path.to_path_buf(),
-            source,
+            error: source,
         }
     }
 

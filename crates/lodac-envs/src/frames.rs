@@ -81,12 +81,12 @@ pub enum FramesError {
         source: image::ImageError,
     },
     /// Creating the folder failed.
-    #[error("creating {path}: {source}")]
+    #[error("creating {path}: {error}")]
     Io {
         /// The folder.
         path: PathBuf,
-        /// The cause.
-        source: std::io::Error,
+        /// The cause (in the message, so not also a `source`).
+        error: std::io::Error,
     },
 }
 
@@ -192,9 +192,9 @@ pub struct WrittenFrames {
 /// Writes every frame as `frame_NNNN.png` and a contact sheet of up to 40 frames (10 per row) as
 /// `contact_sheet.png` into `dir` (created if missing).
 pub fn write_frames(frames: &Frames, dir: &Path) -> Result<WrittenFrames, FramesError> {
-    std::fs::create_dir_all(dir).map_err(|source| FramesError::Io {
+    std::fs::create_dir_all(dir).map_err(|error| FramesError::Io {
         path: dir.to_path_buf(),
-        source,
+        error,
     })?;
     let mut paths = Vec::with_capacity(frames.frames.len());
     for (i, f) in frames.frames.iter().enumerate() {

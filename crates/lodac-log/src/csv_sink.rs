@@ -228,7 +228,19 @@ impl CsvSink {
     /// Drop every row with a step greater than `step` (for resuming from a checkpoint taken at
     /// `step`: metrics logged after it would otherwise be duplicated). Columns are kept.
     pub fn truncate_after(&mut self, step: u64) -> Result<()> {
-        if self.pending.as_ref().is_some_and(|row| row.step > step) {
+        self.keep_until(Some(step))
+    }
+
+    /// Drop every row (a run starting over: interrupted before its first checkpoint). Columns are
+    /// kept.
+    pub fn clear(&mut self) -> Result<()> {
+        self.keep_until(None)
+    }
+
+    /// Keep the rows with a step up to `last` (`None`: none).
+    fn keep_until(&mut self, last: Option<u64>) -> Result<()> {
+        let kept = |step: u64| last.is_some_and(|last| step <= last);
+        if self.pending.as_ref().is_some_and(|row| !kept(row.step)) {
             self.pending = None;
         }
         self.write_pending()?;
@@ -238,7 +250,7 @@ impl CsvSink {
         self.out = None;
         let mut table = read_metrics_csv(&self.path)?;
         let before = table.rows.len();
-        table.rows.retain(|r| r.step <= step);
+        table.rows.retain(|r| kept(r.step));
         if table.rows.len() != before {
             self.rewrite(table, None)?;
         }
@@ -447,6 +459,13 @@ mod tests {
         sink.log(2, "loss", 5.0).expect("log");
         drop(sink);
         assert_eq!(read(&path), "step,loss,new\n0,1.0,\n1,2.0,\n2,5.0,\n");
+
+        // Start over (no checkpoint): every row is dropped, step 0 included; columns kept.
+        let mut sink = CsvSink::open(&path).expect("reopen");
+        sink.clear().expect("clear");
+        sink.log(0, "loss", 7.0).expect("log");
+        drop(sink);
+        assert_eq!(read(&path), "step,loss,new\n0,7.0,\n");
     }
 
     #[test]

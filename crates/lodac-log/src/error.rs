@@ -11,12 +11,13 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, thiserror::Error)]
 pub enum LogError {
     /// Reading or writing `path` failed.
-    #[error("{}: {source}", path.display())]
+    #[error("{}: {error}", path.display())]
     Io {
         /// The file or folder being accessed.
         path: PathBuf,
-        /// The underlying I/O error.
-        source: io::Error,
+        /// The underlying I/O error (shown in the message, so not also a `source`: a `{:#}` chain
+        /// would print it twice).
+        error: io::Error,
     },
     /// An existing metrics file could not be parsed (e.g. a hand-edited or corrupt `metrics.csv`).
     #[error("{}: malformed: {message}", path.display())]
@@ -43,7 +44,7 @@ impl LogError {
     pub(crate) fn io(path: impl AsRef<Path>, source: io::Error) -> Self {
         Self::Io {
             path: path.as_ref().to_path_buf(),
-            source,
+            error: source,
         }
     }
 

@@ -110,6 +110,17 @@ impl JsonlSink {
     /// Drop every line with a step greater than `step` (for resuming from a checkpoint at `step`),
     /// rewriting the file atomically. Lines that do not parse are dropped too, with a warning.
     pub fn truncate_after(&mut self, step: u64) -> Result<()> {
+        self.keep_until(Some(step))
+    }
+
+    /// Drop every line (a run starting over: interrupted before its first checkpoint).
+    pub fn clear(&mut self) -> Result<()> {
+        self.keep_until(None)
+    }
+
+    /// Keep the lines with a step up to `last` (`None`: none), rewriting the file atomically if any
+    /// is dropped.
+    fn keep_until(&mut self, last: Option<u64>) -> Result<()> {
         self.flush()?;
         let text = fs::read_to_string(&self.path).map_err(|e| LogError::io(&self.path, e))?;
         let mut kept = String::with_capacity(text.len());
@@ -123,7 +134,7 @@ impl JsonlSink {
                 .ok()
                 .and_then(|v| v["step"].as_u64())
             {
-                Some(s) if s <= step => {
+                Some(s) if last.is_some_and(|last| s <= last) => {
                     kept.push_str(line);
                     kept.push('\n');
                 }
@@ -219,5 +230,14 @@ mod tests {
             (got[0]["step"].as_u64(), got[1]["value"].as_f64()),
             (Some(1), Some(5.0))
         );
+        // Start over (no checkpoint): every line is dropped.
+        {
+            let mut sink = JsonlSink::open(&path).expect("reopen");
+            sink.clear().expect("clear");
+            sink.log(0, "a", 7.0, 0.0).expect("log");
+        }
+        let got = lines(&path);
+        assert_eq!(got.len(), 1);
+        assert_eq!(got[0]["value"].as_f64(), Some(7.0));
     }
 }

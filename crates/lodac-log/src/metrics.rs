@@ -90,6 +90,18 @@ impl Metrics {
         Ok(metrics)
     }
 
+    /// Like [`Metrics::resume`], for a resumed run that starts over because it was interrupted
+    /// before its first checkpoint: every row of `metrics.csv` and line of `metrics.jsonl` is
+    /// dropped (the run logs them again), and the new event file's restart marker at step 0 makes
+    /// TensorBoard discard the old files' events.
+    pub fn start_over(dir: impl AsRef<Path>) -> Result<Self> {
+        let mut metrics = Self::create(dir)?;
+        metrics.events.add_session_start(0)?;
+        metrics.csv.clear()?;
+        metrics.jsonl.clear()?;
+        Ok(metrics)
+    }
+
     /// The run folder.
     pub fn dir(&self) -> &Path {
         &self.dir

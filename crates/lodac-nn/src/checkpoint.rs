@@ -79,12 +79,13 @@ pub struct CheckpointMeta {
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
     /// Reading or writing the file failed.
-    #[error("checkpoint {path}: {source}")]
+    #[error("checkpoint {path}: {error}")]
     Io {
         /// The file.
         path: PathBuf,
-        /// The OS error.
-        source: std::io::Error,
+        /// The OS error (shown in the message, so not also a `source`: a `{:#}` chain would print it
+        /// twice).
+        error: std::io::Error,
     },
     /// The bytes are not a valid safetensors file (truncated, corrupt header, bad offsets).
     #[error("checkpoint {path}: not a valid safetensors file ({message}); truncated or corrupt?")]
@@ -401,9 +402,9 @@ impl CheckpointWriter {
                 path: path.to_path_buf(),
                 message,
             })?;
-        lodac_core::fs::atomic_write(path, bytes).map_err(|source| CheckpointError::Io {
+        lodac_core::fs::atomic_write(path, bytes).map_err(|error| CheckpointError::Io {
             path: path.to_path_buf(),
-            source,
+            error,
         })
     }
 }
@@ -422,9 +423,9 @@ impl CheckpointReader {
     /// Read and validate `path`.
     pub fn open(path: impl AsRef<Path>) -> Result<Self, CheckpointError> {
         let path = path.as_ref().to_path_buf();
-        let bytes = std::fs::read(&path).map_err(|source| CheckpointError::Io {
+        let bytes = std::fs::read(&path).map_err(|error| CheckpointError::Io {
             path: path.clone(),
-            source,
+            error,
         })?;
         Self::from_bytes(path, &bytes)
     }
