@@ -370,124 +370,216 @@ fn run_dir_error(error: &anyhow::Error) -> Option<&RunDirError> {
     error.chain().find_map(|c| c.downcast_ref())
 }
 
-fn run_stage(
-    name: &str,
-    dir: &Path,
-    done: impl Fn() -> bool,
-    mut run: impl FnMut() -> anyhow::Result<()>,
-) -> anyhow::Result<StageRecord> {
-    let started = Instant::now();
-    let mut said = false;
-    let mut wait = |pid: Option<u32>| {
-        if !said {
-            let by = pid.map_or(String::new(), |p| format!(" (pid {p})"));
-            outln!(
-                "[pipeline] {name}: {} is being made by another process{by}; waiting for it",
-                dir.display()
-            );
-            said = true;
-        }
-        std::thread::sleep(WAIT_POLL);
-    };
-    let mut retried = false;
-    let reused = loop {
-        if done() {
-            break true;
-        }
-        if let Some(pid) = lodac_log::run_dir::held_by(dir) {
-            wait(Some(pid));
-            continue;
-        }
-        match run() {
-            Ok(()) => break false,
-            // Taken between our look and our open: wait for that process instead.
-            Err(e) if matches!(run_dir_error(&e), Some(RunDirError::Locked(..))) => wait(None),
-            // Started by another process between our look and our open (its folder was empty when
-            // this attempt chose a fresh run, and held files when it opened): look again, once.
-            Err(e) if matches!(run_dir_error(&e), Some(RunDirError::NotEmpty(_))) && !retried => {
-                retried = true;
-                wait(None);
+/// How a finished stage shows in its folder.
+#[derive(Clone, Copy, Debug)]
+enum Finished {
+    /// `done.json` exists. The folder is addressed by the stage's key, so whatever `done.json` it
+    /// holds was written for that key.
+    DoneFile,
+    /// `done.json` holds the key and this file exists: a folder that is not addressed by the key
+    /// (an agent's `eval/`, whose key is the episodes and seed).
+    DoneKeyAnd(&'static str),
+    /// This file exists: the work's own last atomic write (a dataset's `manifest.json`), no
+    /// `done.json`.
+    File(&'static str),
+}
+
+/// One stage as the pipeline runs it: its name, folder and key, and how it is known to be finished.
+/// [`Stage::run`] reuses it when finished, waits while another process makes it, runs the work
+/// otherwise, marks it done and returns its record.
+struct Stage {
+    /// `behaviour`, `dataset`, `world_model`, `agent:NAME`, `eval:NAME`.
+    name: String,
+    /// Its folder.
+    dir: PathBuf,
+    /// What its `done.json` records.
+    key: serde_json::Value,
+    /// How a finished stage is recognised.
+    finished: Finished,
+}
+
+impl Stage {
+    /// The stage is finished.
+    fn done(&self) -> bool {
+        let done_json = self.dir.join("done.json");
+        match self.finished {
+            Finished::DoneFile => done_json.is_file(),
+            Finished::DoneKeyAnd(file) => {
+                self.dir.join(file).is_file()
+                    && std::fs::read_to_string(&done_json).is_ok_and(|t| {
+                        serde_json::from_str::<serde_json::Value>(&t).is_ok_and(|v| v == self.key)
+                    })
             }
-            Err(e) => return Err(e),
+            Finished::File(file) => self.dir.join(file).is_file(),
         }
-    };
-    Ok(StageRecord {
-        stage: name.into(),
-        dir: dir.to_path_buf(),
-        reused,
-        secs: started.elapsed().as_secs_f64(),
-    })
+    }
+
+    /// Reuse, wait for, or run the stage (`work`), then mark it done (`done.json` with the key, unless
+    /// the work's own file marks it).
+    fn run(&self, mut work: impl FnMut() -> anyhow::Result<()>) -> anyhow::Result<StageRecord> {
+        let (name, dir) = (self.name.as_str(), self.dir.as_path());
+        let started = Instant::now();
+        let mut said = false;
+        let mut wait = |pid: Option<u32>| {
+            if !said {
+                let by = pid.map_or(String::new(), |p| format!(" (pid {p})"));
+                outln!(
+                    "[pipeline] {name}: {} is being made by another process{by}; waiting for it",
+                    dir.display()
+                );
+                said = true;
+            }
+            std::thread::sleep(WAIT_POLL);
+        };
+        let mut retried = false;
+        let reused = loop {
+            if self.done() {
+                break true;
+            }
+            if let Some(pid) = lodac_log::run_dir::held_by(dir) {
+                wait(Some(pid));
+                continue;
+            }
+            match work().and_then(|()| self.mark_done()) {
+                Ok(()) => break false,
+                // Taken between our look and our open: wait for that process instead.
+                Err(e) if matches!(run_dir_error(&e), Some(RunDirError::Locked(..))) => wait(None),
+                // Started by another process between our look and our open (its folder was empty
+                // when this attempt chose a fresh run, and held files when it opened): look again,
+                // once.
+                Err(e)
+                    if matches!(run_dir_error(&e), Some(RunDirError::NotEmpty(_))) && !retried =>
+                {
+                    retried = true;
+                    wait(None);
+                }
+                Err(e) => return Err(e),
+            }
+        };
+        Ok(StageRecord {
+            stage: name.into(),
+            dir: dir.to_path_buf(),
+            reused,
+            secs: started.elapsed().as_secs_f64(),
+        })
+    }
+
+    fn mark_done(&self) -> anyhow::Result<()> {
+        match self.finished {
+            Finished::File(_) => Ok(()),
+            Finished::DoneFile | Finished::DoneKeyAnd(_) => mark_done(&self.dir, &self.key),
+        }
+    }
 }
 
 impl Plan {
+    /// The behaviour stage, if this plan trains its behaviour policy.
+    fn behaviour_stage(&self) -> Option<Stage> {
+        match &self.behaviour {
+            BehaviourSource::Trained(s) => Some(Stage {
+                name: "behaviour".into(),
+                dir: s.dir.clone(),
+                key: s.key.clone(),
+                finished: Finished::DoneFile,
+            }),
+            BehaviourSource::None | BehaviourSource::Given(_) => None,
+        }
+    }
+
+    /// The dataset stage (made here; a given dataset has none).
+    fn dataset_stage(&self) -> Stage {
+        Stage {
+            name: "dataset".into(),
+            dir: self.dataset.dir.clone(),
+            key: self.dataset.key.clone(),
+            finished: Finished::File("manifest.json"),
+        }
+    }
+
+    fn world_model_stage(&self) -> Stage {
+        Stage {
+            name: "world_model".into(),
+            dir: self.world_model.dir.clone(),
+            key: self.world_model.key.clone(),
+            finished: Finished::DoneFile,
+        }
+    }
+
+    fn agent_stage(&self, i: usize) -> Stage {
+        let (algo, agent) = &self.agents[i];
+        Stage {
+            name: format!("agent:{}", algo.name()),
+            dir: agent.dir.clone(),
+            key: agent.key.clone(),
+            finished: Finished::DoneFile,
+        }
+    }
+
+    /// Agent `i`'s evaluation: `eval/` in its folder, finished when `eval/done.json` records this
+    /// plan's episodes and seed.
+    fn eval_stage(&self, i: usize) -> Stage {
+        let (algo, agent) = &self.agents[i];
+        Stage {
+            name: format!("eval:{}", algo.name()),
+            dir: agent.dir.join("eval"),
+            key: serde_json::json!({
+                "episodes": self.config.pipeline.eval_episodes,
+                "seed": self.config.run.seed,
+            }),
+            finished: Finished::DoneKeyAnd("report.json"),
+        }
+    }
+
     /// The behaviour stage is finished (or given, or not needed).
     pub fn behaviour_done(&self) -> bool {
-        match &self.behaviour {
-            BehaviourSource::Trained(s) => s.dir.join("done.json").is_file(),
-            _ => true,
-        }
+        self.behaviour_stage().is_none_or(|s| s.done())
     }
 
     /// The dataset exists (made, or given).
     pub fn dataset_done(&self) -> bool {
-        self.dataset_given || self.dataset.dir.join("manifest.json").is_file()
+        self.dataset_given || self.dataset_stage().done()
     }
 
     /// The world model is finished.
     pub fn world_model_done(&self) -> bool {
-        self.world_model.dir.join("done.json").is_file()
+        self.world_model_stage().done()
     }
 
     /// Agent `i` is trained.
     pub fn agent_done(&self, i: usize) -> bool {
-        self.agents[i].1.dir.join("done.json").is_file()
-    }
-
-    /// The key that marks agent `i`'s evaluation finished (`eval/done.json`).
-    fn eval_key(&self) -> serde_json::Value {
-        serde_json::json!({"episodes": self.config.pipeline.eval_episodes, "seed": self.config.run.seed})
+        self.agent_stage(i).done()
     }
 
     /// Agent `i` is evaluated with this plan's episodes and seed.
     pub fn eval_done(&self, i: usize) -> bool {
-        let eval = self.agents[i].1.dir.join("eval");
-        eval.join("report.json").is_file()
-            && std::fs::read_to_string(eval.join("done.json")).is_ok_and(|t| {
-                serde_json::from_str::<serde_json::Value>(&t).is_ok_and(|v| v == self.eval_key())
-            })
+        self.eval_stage(i).done()
     }
 
     /// Stage 1: train the behaviour policy (if this plan trains one); its record, if it has one.
     pub fn run_behaviour(&self) -> anyhow::Result<Option<StageRecord>> {
-        let stage = match &self.behaviour {
-            BehaviourSource::None => return Ok(None),
-            BehaviourSource::Given(s) => {
-                outln!("[pipeline] behaviour policy: {} (given)", s.dir.display());
-                return Ok(Some(StageRecord {
-                    stage: "behaviour".into(),
-                    dir: s.dir.clone(),
-                    reused: true,
-                    secs: 0.0,
-                }));
-            }
-            BehaviourSource::Trained(s) => s,
+        if let BehaviourSource::Given(s) = &self.behaviour {
+            outln!("[pipeline] behaviour policy: {} (given)", s.dir.display());
+            return Ok(Some(StageRecord {
+                stage: "behaviour".into(),
+                dir: s.dir.clone(),
+                reused: true,
+                secs: 0.0,
+            }));
+        }
+        let Some(stage) = self.behaviour_stage() else {
+            return Ok(None);
         };
-        run_stage(
-            "behaviour",
-            &stage.dir,
-            || self.behaviour_done(),
-            || {
+        stage
+            .run(|| {
                 outln!("[pipeline] behaviour policy: {}", stage.dir.display());
                 crate::cmd::behaviour::train_command(crate::cmd::behaviour::TrainArgs {
                     task: self.task.clone(),
                     steps: self.config.pipeline.behaviour_steps,
                     run: run_args(&stage.dir),
                     config: self.user_layers.clone(),
-                })?;
-                mark_done(&stage.dir, &stage.key)
-            },
-        )
-        .map(Some)
+                })
+            })
+            .map(Some)
     }
 
     /// Stage 2: make the dataset (unless given or made).
@@ -502,119 +594,91 @@ impl Plan {
             });
         }
         let dir = &self.dataset.dir;
-        run_stage(
-            "dataset",
-            dir,
-            || self.dataset_done(),
-            || {
-                outln!("[pipeline] dataset: {}", dir.display());
-                let behaviour = match (self.dataset_kind, &self.behaviour) {
-                    (PipelineDataset::Random, _) => Behaviour::Policy(GeneratorPolicy::Random),
-                    (PipelineDataset::Scripted, _) => Behaviour::Policy(GeneratorPolicy::Scripted),
-                    (PipelineDataset::Mixed, _) => Behaviour::Policy(GeneratorPolicy::Mixed),
-                    (kind, BehaviourSource::Given(s) | BehaviourSource::Trained(s)) => {
-                        Behaviour::Sac {
-                            kind: match kind {
-                                PipelineDataset::Medium => SacKind::Medium,
-                                PipelineDataset::ExpertReplay => SacKind::ExpertReplay,
-                                _ => SacKind::Expert,
-                            },
-                            run_dir: s.dir.clone(),
-                        }
-                    }
-                    (kind, BehaviourSource::None) => {
-                        anyhow::bail!("the {} dataset needs a behaviour policy", kind.name())
-                    }
-                };
-                let p = &self.config.pipeline;
-                let summary = super::dataset::make_dataset_with_progress(&MakeDatasetOptions {
-                    seed: self.config.run.seed,
-                    env: self.config.env.clone(),
-                    task: Some(self.task.clone()),
-                    behaviour,
-                    transitions: p.dataset_transitions,
-                    stochastic: self.stochastic,
-                    deterministic_actions: self.deterministic_actions,
-                    replay_part: ReplayPart::default(),
-                    reference_episodes: p.reference_episodes,
-                    out: dir.clone(),
-                })?;
-                outln!(
-                    "[pipeline]   {} episodes, {} transitions in {:.0} s",
-                    summary.manifest.episodes,
-                    summary.manifest.transitions,
-                    summary.total_secs
-                );
-                Ok(())
-            },
-        )
+        self.dataset_stage().run(|| {
+            outln!("[pipeline] dataset: {}", dir.display());
+            let behaviour = match (self.dataset_kind, &self.behaviour) {
+                (PipelineDataset::Random, _) => Behaviour::Policy(GeneratorPolicy::Random),
+                (PipelineDataset::Scripted, _) => Behaviour::Policy(GeneratorPolicy::Scripted),
+                (PipelineDataset::Mixed, _) => Behaviour::Policy(GeneratorPolicy::Mixed),
+                (kind, BehaviourSource::Given(s) | BehaviourSource::Trained(s)) => Behaviour::Sac {
+                    kind: match kind {
+                        PipelineDataset::Medium => SacKind::Medium,
+                        PipelineDataset::ExpertReplay => SacKind::ExpertReplay,
+                        _ => SacKind::Expert,
+                    },
+                    run_dir: s.dir.clone(),
+                },
+                (kind, BehaviourSource::None) => {
+                    anyhow::bail!("the {} dataset needs a behaviour policy", kind.name())
+                }
+            };
+            let p = &self.config.pipeline;
+            let summary = super::dataset::make_dataset_with_progress(&MakeDatasetOptions {
+                seed: self.config.run.seed,
+                env: self.config.env.clone(),
+                task: Some(self.task.clone()),
+                behaviour,
+                transitions: p.dataset_transitions,
+                stochastic: self.stochastic,
+                deterministic_actions: self.deterministic_actions,
+                replay_part: ReplayPart::default(),
+                reference_episodes: p.reference_episodes,
+                out: dir.clone(),
+            })?;
+            outln!(
+                "[pipeline]   {} episodes, {} transitions in {:.0} s",
+                summary.manifest.episodes,
+                summary.manifest.transitions,
+                summary.total_secs
+            );
+            Ok(())
+        })
     }
 
     /// Stage 3: train the world model.
     pub fn run_world_model(&self) -> anyhow::Result<StageRecord> {
         let wm = &self.world_model;
-        run_stage(
-            "world_model",
-            &wm.dir,
-            || self.world_model_done(),
-            || {
-                outln!("[pipeline] world model: {}", wm.dir.display());
-                crate::cmd::world_model::train(crate::cmd::world_model::TrainArgs {
-                    dataset: self.dataset.dir.clone(),
-                    stop_after: None,
-                    run: run_args(&wm.dir),
-                    config: with_task(&self.user_layers, &self.task),
-                })?;
-                mark_done(&wm.dir, &wm.key)
-            },
-        )
+        self.world_model_stage().run(|| {
+            outln!("[pipeline] world model: {}", wm.dir.display());
+            crate::cmd::world_model::train(crate::cmd::world_model::TrainArgs {
+                dataset: self.dataset.dir.clone(),
+                stop_after: None,
+                run: run_args(&wm.dir),
+                config: with_task(&self.user_layers, &self.task),
+            })
+        })
     }
 
     /// Stage 4: train agent `i`.
     pub fn run_agent(&self, i: usize) -> anyhow::Result<StageRecord> {
         let (algo, agent) = &self.agents[i];
-        run_stage(
-            &format!("agent:{}", algo.name()),
-            &agent.dir,
-            || self.agent_done(i),
-            || {
-                outln!("[pipeline] agent {}: {}", algo.name(), agent.dir.display());
-                crate::cmd::agent::train(&crate::cmd::agent::TrainArgs {
-                    algo: *algo,
-                    world_model: self.world_model.dir.clone(),
-                    dataset: Some(self.dataset.dir.clone()),
-                    run: run_args(&agent.dir),
-                    config: with_task(&self.user_layers, &self.task),
-                })?;
-                mark_done(&agent.dir, &agent.key)
-            },
-        )
+        self.agent_stage(i).run(|| {
+            outln!("[pipeline] agent {}: {}", algo.name(), agent.dir.display());
+            crate::cmd::agent::train(&crate::cmd::agent::TrainArgs {
+                algo: *algo,
+                world_model: self.world_model.dir.clone(),
+                dataset: Some(self.dataset.dir.clone()),
+                run: run_args(&agent.dir),
+                config: with_task(&self.user_layers, &self.task),
+            })?;
+            Ok(())
+        })
     }
 
     /// Stage 5: evaluate agent `i` (`pipeline.eval_episodes` episodes per reward); its record and report.
     pub fn run_eval(&self, i: usize) -> anyhow::Result<(StageRecord, EvalReport)> {
         let (algo, agent) = &self.agents[i];
-        let eval_dir = agent.dir.join("eval");
         let episodes = self.config.pipeline.eval_episodes;
-        let record = run_stage(
-            &format!("eval:{}", algo.name()),
-            &eval_dir,
-            || self.eval_done(i),
-            || {
-                outln!("[pipeline] evaluation {}: {episodes} episodes", algo.name());
-                crate::cmd::eval::evaluate(&EvalArgs {
-                    run: agent.dir.clone(),
-                    episodes,
-                    seed: self.config.run.seed,
-                    no_gif: false,
-                })?;
-                lodac_core::fs::atomic_write(
-                    eval_dir.join("done.json"),
-                    self.eval_key().to_string(),
-                )
-                .map_err(Into::into)
-            },
-        )?;
+        let record = self.eval_stage(i).run(|| {
+            outln!("[pipeline] evaluation {}: {episodes} episodes", algo.name());
+            crate::cmd::eval::evaluate(&EvalArgs {
+                run: agent.dir.clone(),
+                episodes,
+                seed: self.config.run.seed,
+                no_gif: false,
+            })?;
+            Ok(())
+        })?;
         Ok((record, self.eval_report(i)?))
     }
 
