@@ -5,7 +5,9 @@
 # *old* binary trained (3 episodes from the same seed): the reports must agree, so checkpoints written
 # before the change still load. Last, both binaries make every kind of dataset (random, scripted, mixed,
 # and expert / medium / expert_replay from one small SAC run): the episode files must be byte-identical
-# and the manifests equal.
+# and the manifests equal. With BITCHECK_WALKER=1 (a `--features mujoco` build), both binaries also run
+# a whole walker_walk `debug` pipeline with the five agents: every metrics.jsonl value, returns.csv and
+# evaluation report must agree.
 #
 #   scripts/bitcheck.sh OLD_BINARY NEW_BINARY [WORK_DIR]
 set -e
@@ -36,6 +38,13 @@ for b in old new; do
       --out $T/ds-$k-$b -q > /dev/null
   done
 done
+if [[ ${BITCHECK_WALKER:-0} == 1 ]]; then
+  for b in old new; do
+    L=$OLD; [[ $b == new ]] && L=$NEW
+    "$L" pipeline --task walker_walk --preset debug --algo lodac,lodac-neutral,lompo,combo,lodac-o \
+      --set run.runs_dir=$T/walker-$b -q > $T/walker-$b.txt
+  done
+fi
 python3 - "$T" <<'PY'
 import json, sys
 T = sys.argv[1]
@@ -70,6 +79,24 @@ for k in ["random", "scripted", "mixed", "expert", "medium", "expert_replay"]:
     a, b = f"{T}/ds-{k}-old", f"{T}/ds-{k}-new"
     same = files(a) == files(b) and json.load(open(f"{a}/manifest.json")) == json.load(open(f"{b}/manifest.json"))
     print(f"dataset {k}: {len(files(a))} episode files, {'byte-identical, same manifest' if same else 'DIFFERENT'}")
+    differ += not same
+walker_old = f"{T}/walker-old/pipeline"
+if os.path.isdir(walker_old):
+    def tree(root):
+        out = {}
+        for dirpath, _, names in os.walk(root):
+            for n in names:
+                p = os.path.join(dirpath, n); rel = os.path.relpath(p, root)
+                if n == "metrics.jsonl":
+                    out[rel] = load(p)
+                elif n == "returns.csv":
+                    out[rel] = open(p).read()
+                elif n == "report.json" and "/eval" in rel:
+                    out[rel] = json.load(open(p))["results"]
+        return out
+    a, b = tree(walker_old), tree(f"{T}/walker-new/pipeline")
+    same = a == b and len(a) > 0
+    print(f"walker debug pipeline: {len(a)} files compared, {'bit-identical' if same else 'DIFFERENT'}")
     differ += not same
 sys.exit(1 if differ else 0)
 PY
