@@ -290,14 +290,38 @@ pub struct Experiment {
     pub parallel_agents: usize,
 }
 
-/// Write `text` to `path` atomically, making its folder first.
+/// Write `text` to `path` atomically, making its folder first. The folder is locked while the file
+/// is written (waiting for another writer: the tasks of one experiment on a cluster write `timings/`
+/// and `failed/` at once), so a temporary file found there under the lock was left by a writer that
+/// was killed: [`lock_folder`](lodac_log::run_dir::lock_folder) removes it (found by
+/// `tests/it/kill9.rs`: a runner killed while it wrote a timing left `.NAME.PID.tmp` for good).
 fn write_file(path: &Path, text: impl AsRef<[u8]>) -> anyhow::Result<()> {
-    if let Some(parent) = path.parent() {
-        std::fs::create_dir_all(parent)
-            .with_context(|| format!("creating {}", parent.display()))?;
-    }
+    let _lock = match path.parent() {
+        Some(parent) => Some(lock_folder_waiting(parent)?),
+        None => None,
+    };
     // The error names the file.
     Ok(lodac_core::fs::atomic_write(path, text)?)
+}
+
+/// How long [`write_file`] waits for another writer of the same folder.
+const FOLDER_LOCK_WAIT: std::time::Duration = std::time::Duration::from_secs(60);
+
+/// [`lodac_log::run_dir::lock_folder`], waiting up to [`FOLDER_LOCK_WAIT`] while another process
+/// holds it (each holder writes one small file).
+fn lock_folder_waiting(dir: &Path) -> anyhow::Result<lodac_log::run_dir::FolderLock> {
+    let started = Instant::now();
+    loop {
+        match lodac_log::run_dir::lock_folder(dir) {
+            Ok(lock) => return Ok(lock),
+            Err(lodac_log::run_dir::RunDirError::Locked(..))
+                if started.elapsed() < FOLDER_LOCK_WAIT =>
+            {
+                std::thread::sleep(std::time::Duration::from_millis(10));
+            }
+            Err(e) => return Err(e.into()),
+        }
+    }
 }
 
 /// Parse `value` as one of clap's values for `T`, or an error naming `key` and the allowed values.

@@ -137,9 +137,15 @@ fn a_failed_cell_fails_alone_a_rerun_finishes_it_and_the_report_follows_from_the
     assert!(report.contains("3 of 4 cells finished"), "{report}");
     assert!(report.contains("Missing cells (1): deterministic/random/seed1/lodac"));
 
-    // Unblock and rerun: only the failed cell's stages run.
+    // Unblock and rerun: only the failed cell's stages run. A temporary file that a killed runner
+    // left in `timings/` (what an atomic write leaves when killed before its rename) is removed by
+    // the next write there.
     std::fs::remove_dir_all(&blocked).expect("unblock");
+    let timings = tmp.path().join("runs/experiments/grid/timings");
+    let stale = timings.join(".agent-old.json.4194304.tmp");
+    std::fs::write(&stale, "{\"kind\":").expect("plant a stale temporary");
     let out = ok(lodac(&["-q", "experiment", "run", file_arg]));
+    assert!(!stale.exists(), "the stale temporary in timings/ stayed");
     let text = stdout(&out);
     assert_eq!(
         text.matches("[pipeline] world model:").count(),

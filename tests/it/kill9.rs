@@ -31,6 +31,74 @@ fn env_or(name: &str, default: u64) -> u64 {
         .unwrap_or(default)
 }
 
+/// What a campaign kills: a `debug` pipeline with all five agents, or an experiment runner over a
+/// small grid (two seeds, two algorithms: cells that share stages, and the report).
+#[derive(Clone, Copy, Debug)]
+enum Target {
+    Pipeline,
+    Experiment,
+}
+
+impl Target {
+    /// The command that runs (or resumes) the whole target with its stages under `runs_dir`.
+    fn command(self, runs_dir: &Path) -> Command {
+        match self {
+            Target::Pipeline => pipeline(runs_dir),
+            Target::Experiment => experiment(runs_dir, "run"),
+        }
+    }
+
+    /// What the finished target prints as its results: the pipeline's table, or the experiment's
+    /// report (made by `experiment report`; its files are compared too).
+    fn results(self, runs_dir: &Path, out: &std::process::Output) -> String {
+        match self {
+            Target::Pipeline => results_table(out),
+            Target::Experiment => {
+                let report = experiment(runs_dir, "report")
+                    .output()
+                    .expect("run lodac experiment report");
+                assert!(report.status.success(), "{}", common::stderr(&report));
+                common::stdout(&report).replace(&runs_dir.display().to_string(), "RUNS")
+            }
+        }
+    }
+
+    /// `(metrics.csv, returns.csv)` files the uninterrupted run must have: every training stage logs,
+    /// every agent is evaluated on both rewards.
+    fn expected_files(self) -> (usize, usize) {
+        match self {
+            Target::Pipeline => (7, 10),
+            Target::Experiment => (6, 8),
+        }
+    }
+}
+
+/// `lodac experiment SUBCOMMAND` on a grid of point_mass_risky's `mixed` data, stochastic reward,
+/// LODAC and LOMPO, seeds 0 and 1 (4 cells; each seed's dataset and world model shared by its two
+/// agents), `debug` preset, with its stages under `runs_dir` (the grid file is written beside it).
+fn experiment(runs_dir: &Path, subcommand: &str) -> Command {
+    let grid = runs_dir.with_extension("grid.toml");
+    if !grid.is_file() {
+        std::fs::write(
+            &grid,
+            format!(
+                "[experiment]\nname = \"kill9\"\ntask = \"point_mass_risky\"\ndatasets = [\"mixed\"]\n\
+                 rewards = [\"stochastic\"]\nalgos = [\"lodac\", \"lompo\"]\nseeds = [0, 1]\n\
+                 preset = \"debug\"\neval_episodes = 3\nset = [\"run.runs_dir={}\"]\n",
+                runs_dir.display()
+            ),
+        )
+        .expect("write the grid file");
+    }
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_lodac"));
+    cmd.args(["--quiet", "experiment", subcommand])
+        .arg(&grid)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    cmd
+}
+
 fn pipeline(runs_dir: &Path) -> Command {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_lodac"));
     cmd.args([
@@ -121,6 +189,10 @@ fn compared(root: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
                         | "policies.json"
                         | "b_latent.json"
                         | "done.json"
+                        | "tables.md"
+                        | "tables.tex"
+                        | "aggregates.csv"
+                        | "cells.csv"
                 ) || matches!(ext, "safetensors" | "f32" | "npz")
                     || p.components().any(|c| c.as_os_str() == "episodes"))
         })
@@ -313,8 +385,13 @@ const WRITE_TARGETS: [&str; 6] = [
 
 /// Run one attempt; kill it after `delay` or, if `at_write` is set, when a new temporary file whose
 /// name contains its pattern appears, after `skip` others (whichever comes first).
-fn attempt(runs: &Path, delay: Duration, at_write: Option<(&str, usize)>) -> Ending {
-    let mut child = pipeline(runs).spawn().expect("spawn lodac pipeline");
+fn attempt(
+    target: Target,
+    runs: &Path,
+    delay: Duration,
+    at_write: Option<(&str, usize)>,
+) -> Ending {
+    let mut child = target.command(runs).spawn().expect("spawn lodac");
     let started = Instant::now();
     let mut seen = std::collections::HashSet::new();
     loop {
@@ -341,6 +418,7 @@ fn attempt(runs: &Path, delay: Duration, at_write: Option<(&str, usize)>) -> End
 /// One trial: up to `kills` SIGKILLs, then a run to the end; returns the comparable files, the
 /// table, how many kills landed and how many of them left a temporary file behind (killed mid-write).
 fn interrupted_run(
+    target: Target,
     runs: &Path,
     kills: u64,
     reference_secs: f64,
@@ -370,7 +448,7 @@ fn interrupted_run(
             };
             (pattern, skip)
         });
-        let ending = attempt(runs, delay, at_write);
+        let ending = attempt(target, runs, delay, at_write);
         let left = temporaries(runs).len();
         match ending {
             Ending::Finished(out) => {
@@ -406,12 +484,13 @@ fn interrupted_run(
             scale *= 2.0;
         }
     }
-    let out = pipeline(runs).output().expect("run lodac pipeline");
+    let out = target.command(runs).output().expect("run lodac");
     assert!(
         out.status.success(),
         "the final rerun after {done} kills failed:\n{}",
         common::stderr(&out)
     );
+    let results = target.results(runs, &out);
     let leftovers = temporaries(runs);
     assert!(
         leftovers.is_empty(),
@@ -419,34 +498,45 @@ fn interrupted_run(
     );
     // A trial whose last delays outlast the remaining work lands fewer kills; it still compares.
     assert!(done >= 1, "no kill landed before the run finished");
-    (compared(runs), results_table(&out), done, mid_write)
+    (compared(runs), results, done, mid_write)
 }
 
 #[test]
 fn a_pipeline_killed_anywhere_and_rerun_equals_an_uninterrupted_one() {
+    campaign(Target::Pipeline);
+}
+
+#[test]
+fn an_experiment_runner_killed_anywhere_and_rerun_equals_an_uninterrupted_one() {
+    campaign(Target::Experiment);
+}
+
+/// `LODAC_KILL9_TRIALS` trials of `LODAC_KILL9_KILLS` kills of `target`, each compared with an
+/// uninterrupted run.
+fn campaign(target: Target) {
     let trials = env_or("LODAC_KILL9_TRIALS", 1);
     let kills = env_or("LODAC_KILL9_KILLS", 3);
     let seed = env_or("LODAC_KILL9_SEED", 0);
     let tmp = tempfile::tempdir().expect("tempdir");
     let reference_dir = tmp.path().join("reference");
     let started = Instant::now();
-    let out = pipeline(&reference_dir)
-        .output()
-        .expect("run lodac pipeline");
+    let out = target.command(&reference_dir).output().expect("run lodac");
     assert!(out.status.success(), "{}", common::stderr(&out));
     let reference_secs = started.elapsed().as_secs_f64();
-    let (reference, reference_table) = (compared(&reference_dir), results_table(&out));
+    let reference_table = target.results(&reference_dir, &out);
+    let reference = compared(&reference_dir);
+    let (metrics, returns) = target.expected_files();
     assert!(
         reference
             .keys()
             .filter(|p| p.ends_with("metrics.csv"))
             .count()
-            >= 7
+            >= metrics
             && reference
                 .keys()
                 .filter(|p| p.ends_with("returns.csv"))
                 .count()
-                == 10,
+                == returns,
         "the reference run lacks files: {:?}",
         reference.keys().collect::<Vec<_>>()
     );
@@ -454,7 +544,8 @@ fn a_pipeline_killed_anywhere_and_rerun_equals_an_uninterrupted_one() {
     let (mut identical, mut killed, mut mid_write) = (0, 0, 0);
     for trial in 0..trials {
         let runs = tmp.path().join(format!("trial-{trial}"));
-        let (got, table, landed, mid) = interrupted_run(&runs, kills, reference_secs, &mut rng);
+        let (got, table, landed, mid) =
+            interrupted_run(target, &runs, kills, reference_secs, &mut rng);
         (killed, mid_write) = (killed + landed, mid_write + mid);
         let differ: Vec<&PathBuf> = reference
             .keys()
@@ -490,7 +581,7 @@ fn a_pipeline_killed_anywhere_and_rerun_equals_an_uninterrupted_one() {
         std::fs::remove_dir_all(&runs).ok();
     }
     eprintln!(
-        "kill9: {identical}/{trials} identical; {killed} kills ({mid_write} mid-write), {} files compared per run, reference {reference_secs:.1} s",
+        "kill9 {target:?}: {identical}/{trials} identical; {killed} kills ({mid_write} mid-write), {} files compared per run, reference {reference_secs:.1} s",
         reference.len()
     );
 }
