@@ -43,6 +43,54 @@ struct RawArray {
     bytes: Vec<u8>,
 }
 
+/// The longest `.npy` header accepted, in bytes (numpy's own `max_header_size` is 10000).
+const MAX_NPY_HEADER: u64 = 65_536;
+
+/// `entry` with its `.npy` preamble checked: npyz allocates the header length the preamble claims
+/// before it reads the header, so an unchecked claim of up to 4 GiB in a file of a few bytes was an
+/// allocation of that size (found by the `npz_episode` fuzz target). A length longer than
+/// [`MAX_NPY_HEADER`] or than the entry is an error; anything else, a bad magic string included, is
+/// left to npyz. The bytes read here are put back in front of the rest.
+fn checked_preamble(mut entry: impl Read, entry_size: u64) -> Result<impl Read, String> {
+    // Magic `\x93NUMPY`, major and minor version, then the header length: u16 (version 1) or u32
+    // (versions 2 and 3), little-endian.
+    let mut pre = [0u8; 12];
+    let mut got = fill(&mut entry, &mut pre[..8])?;
+    if got == 8 && &pre[..6] == b"\x93NUMPY" {
+        let width = if pre[6] == 1 { 2 } else { 4 };
+        let n = fill(&mut entry, &mut pre[8..8 + width])?;
+        got += n;
+        if n == width {
+            let claimed = if width == 2 {
+                u64::from(u16::from_le_bytes([pre[8], pre[9]]))
+            } else {
+                u64::from(u32::from_le_bytes([pre[8], pre[9], pre[10], pre[11]]))
+            };
+            if claimed > MAX_NPY_HEADER.min(entry_size) {
+                return Err(format!(
+                    "the .npy header claims {claimed} bytes, more than {} (the entry holds {entry_size})",
+                    MAX_NPY_HEADER
+                ));
+            }
+        }
+    }
+    Ok(std::io::Cursor::new(pre[..got].to_vec()).chain(entry))
+}
+
+/// Read into `buf` until it is full or the reader ends; the bytes read.
+fn fill(reader: &mut impl Read, buf: &mut [u8]) -> Result<usize, String> {
+    let mut got = 0;
+    while got < buf.len() {
+        match reader.read(&mut buf[got..]) {
+            Ok(0) => break,
+            Ok(n) => got += n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e.to_string()),
+        }
+    }
+    Ok(got)
+}
+
 /// Read the raw bytes of `key`, or `None` if the archive has no such key.
 fn read_raw(
     archive: &mut NpzArchive<BufReader<File>>,
@@ -60,6 +108,7 @@ fn read_raw(
         Err(e) => return Err(corrupt(e.to_string())),
     };
     let entry_size = entry.size();
+    let entry = checked_preamble(entry, entry_size).map_err(corrupt)?;
     let npy = NpyFile::new(entry).map_err(|e| corrupt(format!("bad .npy header: {e}")))?;
     let header = npy.header().clone();
     let DType::Plain(type_str) = header.dtype() else {
