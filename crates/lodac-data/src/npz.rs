@@ -46,15 +46,24 @@ struct RawArray {
 /// The longest `.npy` header accepted, in bytes (numpy's own `max_header_size` is 10000).
 const MAX_NPY_HEADER: u64 = 65_536;
 
-/// `entry` with its `.npy` preamble checked: npyz allocates the header length the preamble claims
-/// before it reads the header, so an unchecked claim of up to 4 GiB in a file of a few bytes was an
-/// allocation of that size (found by the `npz_episode` fuzz target). A length longer than
-/// [`MAX_NPY_HEADER`] or than the entry is an error; anything else, a bad magic string included, is
-/// left to npyz. The bytes read here are put back in front of the rest.
+/// The deepest nesting of `(`, `[` and `{` accepted in a `.npy` header. A plain array's header is a
+/// dict holding a shape tuple (depth 2); a structured dtype adds a list of tuples (depth 4).
+const MAX_NPY_HEADER_NESTING: usize = 8;
+
+/// `entry` with its `.npy` preamble and header checked before npyz parses them. Found by the
+/// `npz_episode` fuzz target:
+/// - npyz allocates the header length the preamble claims before it reads the header, so a claim of
+///   up to 4 GiB in a file of a few bytes was an allocation of that size. A length longer than
+///   [`MAX_NPY_HEADER`] or than the entry is an error.
+/// - npyz's header parser backtracks exponentially on nested brackets: a 118-byte header of nested
+///   tuples took 20 s to refuse. Nesting deeper than [`MAX_NPY_HEADER_NESTING`] is an error.
+///
+/// Anything else, a bad magic string included, is left to npyz. The bytes read here are put back in
+/// front of the rest.
 fn checked_preamble(mut entry: impl Read, entry_size: u64) -> Result<impl Read, String> {
     // Magic `\x93NUMPY`, major and minor version, then the header length: u16 (version 1) or u32
-    // (versions 2 and 3), little-endian.
-    let mut pre = [0u8; 12];
+    // (versions 2 and 3), little-endian, then the header itself.
+    let mut pre = vec![0u8; 12];
     let mut got = fill(&mut entry, &mut pre[..8])?;
     if got == 8 && &pre[..6] == b"\x93NUMPY" {
         let width = if pre[6] == 1 { 2 } else { 4 };
@@ -72,9 +81,39 @@ fn checked_preamble(mut entry: impl Read, entry_size: u64) -> Result<impl Read, 
                     MAX_NPY_HEADER
                 ));
             }
+            // Bounded by MAX_NPY_HEADER just above.
+            pre.truncate(got);
+            pre.resize(got + claimed as usize, 0);
+            got += fill(&mut entry, &mut pre[got..])?;
+            let depth = nesting_depth(&pre[8 + width..got]);
+            if depth > MAX_NPY_HEADER_NESTING {
+                return Err(format!(
+                    "the .npy header nests brackets {depth} deep (at most {MAX_NPY_HEADER_NESTING})"
+                ));
+            }
         }
     }
-    Ok(std::io::Cursor::new(pre[..got].to_vec()).chain(entry))
+    pre.truncate(got);
+    Ok(std::io::Cursor::new(pre).chain(entry))
+}
+
+/// The deepest nesting of `(`, `[`, `{` in `text`, outside quoted strings.
+fn nesting_depth(text: &[u8]) -> usize {
+    let (mut depth, mut deepest, mut quote) = (0usize, 0usize, None);
+    for &c in text {
+        match (quote, c) {
+            (Some(q), _) if c == q => quote = None,
+            (Some(_), _) => {}
+            (None, b'\'' | b'"') => quote = Some(c),
+            (None, b'(' | b'[' | b'{') => {
+                depth += 1;
+                deepest = deepest.max(depth);
+            }
+            (None, b')' | b']' | b'}') => depth = depth.saturating_sub(1),
+            _ => {}
+        }
+    }
+    deepest
 }
 
 /// Read into `buf` until it is full or the reader ends; the bytes read.

@@ -372,6 +372,36 @@ fn a_npy_header_length_longer_than_its_entry_is_an_error() {
     );
 }
 
+/// The `npz_episode` fuzz target's second find: a header of nested tuples (`(3, (3, (3, ...`) made
+/// npyz's header parser backtrack for about 20 s on a 1165-byte file. Nesting deeper than 8 is refused
+/// before the parser sees it.
+#[test]
+fn a_npy_header_nested_too_deep_is_an_error() {
+    use std::io::Write as _;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let file = dir.path().join("000000-1.npz");
+    let mut zip = npyz::zip::ZipWriter::new(fs::File::create(&file).expect("create"));
+    zip.start_file("image.npy", FileOptions::default())
+        .expect("entry");
+    let mut header = format!(
+        "{{'descr': '|u1', 'fortran_order': False, 'shape': {}3,), }}",
+        "(3, ".repeat(40)
+    );
+    while (header.len() + 11) % 64 != 0 {
+        header.push(' ');
+    }
+    header.push('\n');
+    let mut npy = b"\x93NUMPY\x01\x00".to_vec();
+    npy.extend_from_slice(&(header.len() as u16).to_le_bytes());
+    npy.extend_from_slice(header.as_bytes());
+    npy.extend_from_slice(&[0u8; 3]);
+    zip.write_all(&npy).expect("write");
+    zip.finish().expect("finish");
+    let err = lodac_data::read_episode(&file).expect_err("a header nested 41 deep");
+    let msg = err.to_string();
+    assert!(msg.contains("nests brackets 41 deep"), "{msg}");
+}
+
 #[test]
 fn not_a_zip() {
     let dir = tempfile::tempdir().expect("tempdir");
