@@ -140,6 +140,14 @@ pub(crate) fn check_hidden(key: &str, hidden: &[usize]) -> Result<(), String> {
     Ok(())
 }
 
+/// `Err` naming the first of `sizes` (`(key, value)`) that is 0.
+pub(crate) fn check_positive(sizes: &[(&str, usize)]) -> Result<(), String> {
+    match sizes.iter().find(|(_, v)| *v == 0) {
+        Some((name, _)) => Err(format!("{name} = 0: must be >= 1")),
+        None => Ok(()),
+    }
+}
+
 /// `Err` naming `key` unless `lo <= value <= hi` (and `value` is finite); `lo_open` excludes `lo`.
 pub(crate) fn check_range(
     key: &str,

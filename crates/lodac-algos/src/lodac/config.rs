@@ -208,24 +208,14 @@ impl LodacConfig {
 
     /// Checks what the schema cannot: sizes >= 1, finite positive rates, a valid risk measure.
     pub fn validate(&self) -> Result<(), String> {
-        let positive = [
+        crate::shared::check_positive(&[
             ("lodac.critic_hidden", self.critic_hidden),
             ("lodac.critic_layers", self.critic_layers),
             ("lodac.embedding", self.embedding),
             ("lodac.num_quantiles", self.num_quantiles),
             ("lodac.num_target_quantiles", self.num_target_quantiles),
-        ];
-        for (name, v) in positive {
-            if v == 0 {
-                return Err(format!("{name} = 0: must be >= 1"));
-            }
-        }
-        if self.actor_hidden.is_empty() || self.actor_hidden.contains(&0) {
-            return Err(format!(
-                "lodac.actor_hidden = {:?}: give at least one layer, each of width >= 1",
-                self.actor_hidden
-            ));
-        }
+        ])?;
+        crate::shared::check_hidden("lodac.actor_hidden", &self.actor_hidden)?;
         if self.log_std_min >= self.log_std_max {
             return Err(format!(
                 "lodac.log_std_min = {} must be below lodac.log_std_max = {}",

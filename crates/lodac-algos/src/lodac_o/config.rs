@@ -132,7 +132,7 @@ impl LodacOConfig {
     /// Checks what the schema cannot: sizes >= 1, ordered clamps, finite positive rates, a valid
     /// risk measure.
     pub fn validate(&self) -> Result<(), String> {
-        let positive = [
+        crate::shared::check_positive(&[
             ("lodac_o.critic_hidden", self.critic_hidden),
             ("lodac_o.critic_layers", self.critic_layers),
             ("lodac_o.embedding", self.embedding),
@@ -141,12 +141,7 @@ impl LodacOConfig {
             ("lodac_o.num_policy_quantiles", self.num_policy_quantiles),
             ("lodac_o.batch_real", self.batch_real),
             ("lodac_o.batch_synthetic", self.batch_synthetic),
-        ];
-        for (name, v) in positive {
-            if v == 0 {
-                return Err(format!("{name} = 0: must be >= 1"));
-            }
-        }
+        ])?;
         if self.vae_latent == Some(0) {
             return Err("lodac_o.vae_latent = 0: must be >= 1 (or omitted for 2 |A|)".into());
         }
