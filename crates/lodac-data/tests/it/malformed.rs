@@ -348,22 +348,26 @@ fn flipped_bytes_in_array_data() {
     );
 }
 
+/// A zip archive at `file` holding one entry `name` with these bytes (no npy writer: the bytes are
+/// the test's).
+fn write_one_entry_zip(file: &Path, name: &str, bytes: &[u8]) {
+    let mut zip = npyz::zip::ZipWriter::new(fs::File::create(file).expect("create"));
+    zip.start_file(name, FileOptions::default()).expect("entry");
+    zip.write_all(bytes).expect("write");
+    zip.finish().expect("finish");
+}
+
 /// The `npz_episode` fuzz target's first find: a `.npy` preamble that claims a header of nearly
 /// 4 GiB in a file of a few hundred bytes made the reader allocate that much before reading it. It is
 /// now an error that names the claim, and nothing of that size is allocated.
 #[test]
 fn a_npy_header_length_longer_than_its_entry_is_an_error() {
-    use std::io::Write as _;
     let dir = tempfile::tempdir().expect("tempdir");
     let file = dir.path().join("000000-1.npz");
-    let mut zip = npyz::zip::ZipWriter::new(fs::File::create(&file).expect("create"));
-    zip.start_file("image.npy", FileOptions::default())
-        .expect("entry");
     let mut npy = b"\x93NUMPY\x02\x00".to_vec();
     npy.extend_from_slice(&0xFFFF_FF00u32.to_le_bytes());
     npy.extend_from_slice(b"{'descr': '|u1', 'fortran_order': False, 'shape': (1,), }\n\x07");
-    zip.write_all(&npy).expect("write");
-    zip.finish().expect("finish");
+    write_one_entry_zip(&file, "image.npy", &npy);
     let err = lodac_data::read_episode(&file).expect_err("a header longer than its entry");
     let msg = err.to_string();
     assert!(
@@ -377,12 +381,8 @@ fn a_npy_header_length_longer_than_its_entry_is_an_error() {
 /// before the parser sees it.
 #[test]
 fn a_npy_header_nested_too_deep_is_an_error() {
-    use std::io::Write as _;
     let dir = tempfile::tempdir().expect("tempdir");
     let file = dir.path().join("000000-1.npz");
-    let mut zip = npyz::zip::ZipWriter::new(fs::File::create(&file).expect("create"));
-    zip.start_file("image.npy", FileOptions::default())
-        .expect("entry");
     let mut header = format!(
         "{{'descr': '|u1', 'fortran_order': False, 'shape': {}3,), }}",
         "(3, ".repeat(40)
@@ -395,8 +395,7 @@ fn a_npy_header_nested_too_deep_is_an_error() {
     npy.extend_from_slice(&(header.len() as u16).to_le_bytes());
     npy.extend_from_slice(header.as_bytes());
     npy.extend_from_slice(&[0u8; 3]);
-    zip.write_all(&npy).expect("write");
-    zip.finish().expect("finish");
+    write_one_entry_zip(&file, "image.npy", &npy);
     let err = lodac_data::read_episode(&file).expect_err("a header nested 41 deep");
     let msg = err.to_string();
     assert!(msg.contains("nests brackets 41 deep"), "{msg}");
