@@ -230,17 +230,16 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<PathBuf> {
     )?;
     let resume =
         run_dir.resumed() && lodac_algos::offline::agent_checkpoint(run_dir.path()).is_file();
-    let metrics = if resume {
+    // Interrupted before its first checkpoint, a resumed run starts over, and so do its logs.
+    let checkpoint_step = if resume {
         let r = lodac_nn::CheckpointReader::open(lodac_algos::offline::agent_checkpoint(
             run_dir.path(),
         ))?;
-        Metrics::resume(run_dir.path(), r.meta().step)?
-    } else if run_dir.resumed() {
-        // Interrupted before its first checkpoint: it starts over, and so do its logs.
-        Metrics::start_over(run_dir.path())?
+        Some(r.meta().step)
     } else {
-        Metrics::create(run_dir.path())?
+        None
     };
+    let metrics = Metrics::for_run(run_dir.path(), run_dir.resumed(), checkpoint_step)?;
     let total = config.agent.total_updates();
     let mut sink = Sink {
         metrics,

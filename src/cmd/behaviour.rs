@@ -94,20 +94,18 @@ pub fn train_command(mut args: TrainArgs) -> anyhow::Result<()> {
     )?;
     let resume_file = run_dir.checkpoints().join("resume.safetensors");
     let resume = run_dir.resumed() && resume_file.is_file();
-    let metrics = if run_dir.resumed() {
-        let step = if resume {
-            lodac_nn::CheckpointReader::open(&resume_file)?.meta().step
-        } else {
+    let checkpoint_step = if resume {
+        Some(lodac_nn::CheckpointReader::open(&resume_file)?.meta().step)
+    } else {
+        if run_dir.resumed() {
             tracing::warn!(
                 "{} has no resumable checkpoint yet (interrupted before the first evaluation): starting over",
                 dir.display()
             );
-            0
-        };
-        Metrics::resume(run_dir.path(), step)?
-    } else {
-        Metrics::create(run_dir.path())?
+        }
+        None
     };
+    let metrics = Metrics::for_run(run_dir.path(), run_dir.resumed(), checkpoint_step)?;
     let seeds = SeedTree::new(config.run.seed);
     let sac_seeds = seeds.child("sac");
     let options = TrainOptions {

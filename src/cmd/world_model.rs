@@ -314,18 +314,16 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
         }
         _ => {}
     }
-    let metrics = if run_dir.resumed() && checkpoint.is_file() {
+    // Interrupted before its first checkpoint, a resumed run starts over, and so do its logs.
+    let checkpoint_step = if run_dir.resumed() && checkpoint.is_file() {
         learner
             .load(&checkpoint)
             .with_context(|| format!("resuming from {}", checkpoint.display()))?;
-        Metrics::resume(run_dir.path(), learner.step)?
-    } else if run_dir.resumed() {
-        // Interrupted before its first checkpoint: it starts over, and so do its logs.
-        Metrics::start_over(run_dir.path())?
+        Some(learner.step)
     } else {
-        Metrics::create(run_dir.path())?
+        None
     };
-    let mut metrics = metrics;
+    let mut metrics = Metrics::for_run(run_dir.path(), run_dir.resumed(), checkpoint_step)?;
     tracing::info!(
         "world model: {} parameters; dataset {} episodes, {} transitions; {} updates of {} x {}",
         num_params(learner.model()),

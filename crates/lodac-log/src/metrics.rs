@@ -90,6 +90,22 @@ impl Metrics {
         Ok(metrics)
     }
 
+    /// The metrics of a training run as it starts: continued after `checkpoint_step`
+    /// ([`Metrics::resume`]) when the run was resumed from a checkpoint taken there, started over
+    /// ([`Metrics::start_over`]) when it was resumed before its first checkpoint, created
+    /// ([`Metrics::create`]) for a new run.
+    pub fn for_run(
+        dir: impl AsRef<Path>,
+        resumed: bool,
+        checkpoint_step: Option<u64>,
+    ) -> Result<Self> {
+        match (resumed, checkpoint_step) {
+            (true, Some(step)) => Self::resume(dir, step),
+            (true, None) => Self::start_over(dir),
+            (false, _) => Self::create(dir),
+        }
+    }
+
     /// Like [`Metrics::resume`], for a resumed run that starts over because it was interrupted
     /// before its first checkpoint: every row of `metrics.csv` and line of `metrics.jsonl` is
     /// dropped (the run logs them again), and the new event file's restart marker at step 0 makes
