@@ -156,11 +156,6 @@ fn address(parts: &serde_json::Value) -> String {
     lodac_core::fs::sha256_hex(parts.to_string())[..12].to_string()
 }
 
-fn mark_done(dir: &Path, what: &serde_json::Value) -> anyhow::Result<()> {
-    lodac_core::fs::atomic_write(dir.join("done.json"), serde_json::to_string_pretty(what)?)
-        .with_context(|| format!("marking {} done", dir.display()))
-}
-
 fn run_args(dir: &Path) -> RunArgs {
     RunArgs {
         run_dir: Some(dir.to_path_buf()),
@@ -464,11 +459,14 @@ impl Stage {
         })
     }
 
+    /// Write `done.json` with the key, unless the work's own file marks the stage.
     fn mark_done(&self) -> anyhow::Result<()> {
-        match self.finished {
-            Finished::File(_) => Ok(()),
-            Finished::DoneFile | Finished::DoneKeyAnd(_) => mark_done(&self.dir, &self.key),
+        if let Finished::File(_) = self.finished {
+            return Ok(());
         }
+        let text = serde_json::to_string_pretty(&self.key)?;
+        lodac_core::fs::atomic_write(self.dir.join("done.json"), text)
+            .with_context(|| format!("marking {} done", self.dir.display()))
     }
 }
 
