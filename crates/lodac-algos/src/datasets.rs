@@ -7,13 +7,14 @@
 //! - `expert`: the final policy of a SAC behaviour run (the last entry of `checkpoints/policies.json`),
 //!   rolled out.
 //! - `medium`: the run's saved checkpoint whose evaluation return is closest to half the expert's
-//!   ([`select_medium`](crate::sac::run::select_medium); App. B: "training stopped when it achieves about the half performance of the
-//!   expert"), rolled out.
+//!   ([`select_medium`](crate::sac::run::select_medium); App. B: "training stopped when it achieves
+//!   about the half performance of the expert"), rolled out.
 //! - `expert_replay`: episodes of the expert's training run itself (App. B: "sampled from the expert
 //!   policy during the training"), i.e. the recorded training episodes `episodes/train-*.json`,
-//!   re-rendered from their physics states. [`select_replay`](crate::sac::run::select_replay) picks which: by default episodes spread
-//!   evenly over the whole run, which is what a uniform draw from the run's replay buffer (capacity 1M
-//!   >= the 500K steps of the paper's SAC, so it holds every transition) sees.
+//!   re-rendered from their physics states. [`select_replay`](crate::sac::run::select_replay) picks
+//!   which: by default episodes spread evenly over the whole run, which is what a uniform draw from
+//!   the run's replay buffer (capacity 1M >= the 500K steps of the paper's SAC, so it holds every
+//!   transition) sees.
 //!
 //! Rolled-out policies **sample** their actions from the tanh-Gaussian by default (noise from the
 //! recorded `dataset/policy/{i}` stream), as SAC acts while it collects data. With the deterministic

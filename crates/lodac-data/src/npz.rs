@@ -62,30 +62,30 @@ const MAX_NPY_HEADER_NESTING: usize = 8;
 /// front of the rest.
 fn checked_preamble(mut entry: impl Read, entry_size: u64) -> Result<impl Read, String> {
     // Magic `\x93NUMPY`, major and minor version, then the header length: u16 (version 1) or u32
-    // (versions 2 and 3), little-endian, then the header itself.
-    let mut pre = vec![0u8; 12];
-    let mut got = fill(&mut entry, &mut pre[..8])?;
-    if got == 8 && &pre[..6] == b"\x93NUMPY" {
+    // (versions 2 and 3), little-endian, then the header itself. `take` bounds every read.
+    let mut pre = Vec::new();
+    let mut read_up_to = |pre: &mut Vec<u8>, n: u64| {
+        (&mut entry)
+            .take(n)
+            .read_to_end(pre)
+            .map_err(|e| e.to_string())
+    };
+    read_up_to(&mut pre, 8)?;
+    if pre.len() == 8 && &pre[..6] == b"\x93NUMPY" {
         let width = if pre[6] == 1 { 2 } else { 4 };
-        let n = fill(&mut entry, &mut pre[8..8 + width])?;
-        got += n;
-        if n == width {
-            let claimed = if width == 2 {
-                u64::from(u16::from_le_bytes([pre[8], pre[9]]))
-            } else {
-                u64::from(u32::from_le_bytes([pre[8], pre[9], pre[10], pre[11]]))
-            };
+        if read_up_to(&mut pre, width as u64)? == width {
+            // Little-endian: a u16 padded with two zero bytes reads as the same u32.
+            let mut len = [0u8; 4];
+            len[..width].copy_from_slice(&pre[8..]);
+            let claimed = u64::from(u32::from_le_bytes(len));
             if claimed > MAX_NPY_HEADER.min(entry_size) {
                 return Err(format!(
                     "the .npy header claims {claimed} bytes, more than {} (the entry holds {entry_size})",
                     MAX_NPY_HEADER
                 ));
             }
-            // Bounded by MAX_NPY_HEADER just above.
-            pre.truncate(got);
-            pre.resize(got + claimed as usize, 0);
-            got += fill(&mut entry, &mut pre[got..])?;
-            let depth = nesting_depth(&pre[8 + width..got]);
+            read_up_to(&mut pre, claimed)?;
+            let depth = nesting_depth(&pre[8 + width..]);
             if depth > MAX_NPY_HEADER_NESTING {
                 return Err(format!(
                     "the .npy header nests brackets {depth} deep (at most {MAX_NPY_HEADER_NESTING})"
@@ -93,7 +93,6 @@ fn checked_preamble(mut entry: impl Read, entry_size: u64) -> Result<impl Read, 
             }
         }
     }
-    pre.truncate(got);
     Ok(std::io::Cursor::new(pre).chain(entry))
 }
 
@@ -114,20 +113,6 @@ fn nesting_depth(text: &[u8]) -> usize {
         }
     }
     deepest
-}
-
-/// Read into `buf` until it is full or the reader ends; the bytes read.
-fn fill(reader: &mut impl Read, buf: &mut [u8]) -> Result<usize, String> {
-    let mut got = 0;
-    while got < buf.len() {
-        match reader.read(&mut buf[got..]) {
-            Ok(0) => break,
-            Ok(n) => got += n,
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-            Err(e) => return Err(e.to_string()),
-        }
-    }
-    Ok(got)
 }
 
 /// Read the raw bytes of `key`, or `None` if the archive has no such key.
