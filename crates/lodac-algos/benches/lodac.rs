@@ -7,12 +7,15 @@
 //!
 //! - `debug`: F = 24 (the debug world model's 16 deter + 8 stoch), |A| = 2 (point_mass_risky), critic
 //!   hidden 32, actor 2 x 32, E = 64, N = N' = 32, batch 32 + 32.
+//! - `cpu`: the walker `cpu` preset (configs/presets): F = 160 (128 deter + 32 stoch), |A| = 6, critic
+//!   hidden 128, actor 2 x 256, E = 64, N = N' = 16, batch 128 + 128, fixed temperature 0.2, CQL push-up
+//!   on the real rows.
 //! - `paper`: F = 320 (256 deter + 64 stoch), |A| = 6 (walker_walk), hidden 256, actor 2 x 256, E = 64,
 //!   N = N' = 32, batch 128 + 128 (the [`LodacConfig`] defaults).
 
 use divan::Bencher;
 use divan::counter::ItemsCount;
-use lodac_algos::lodac::{LodacConfig, LodacLearner};
+use lodac_algos::lodac::{CqlPushUp, LodacConfig, LodacLearner};
 use lodac_algos::{HostBatch, LatentAgent};
 use lodac_core::SeedTree;
 use lodac_nn::default_device;
@@ -47,11 +50,24 @@ fn shapes(preset: &str) -> (LodacConfig, usize, usize) {
             24,
             2,
         ),
+        "cpu" => (
+            LodacConfig {
+                critic_hidden: 128,
+                num_quantiles: 16,
+                num_target_quantiles: 16,
+                autotune_alpha: false,
+                initial_alpha: 0.2,
+                cql_push_up: CqlPushUp::Real,
+                ..LodacConfig::default()
+            },
+            160,
+            6,
+        ),
         _ => (LodacConfig::default(), 320, 6),
     }
 }
 
-#[divan::bench(args = ["debug", "paper"], sample_count = 5, sample_size = 4)]
+#[divan::bench(args = ["debug", "cpu", "paper"], sample_count = 5, sample_size = 4)]
 fn lodac_update(bencher: Bencher, preset: &str) {
     let (config, feat, act) = shapes(preset);
     let device = default_device();

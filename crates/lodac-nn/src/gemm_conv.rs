@@ -37,9 +37,10 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{Backend, Dispatch, DispatchDevice, Flex, TensorMetadata, backend_extension};
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::{Conv2d, ConvTranspose2d};
-use burn::tensor::{DType, TensorData};
+use burn::tensor::DType;
 use rayon::prelude::*;
 
+use crate::flex_util::{contiguous, flex, values};
 use crate::{Device, Tensor};
 
 /// The geometry of one convolution `[N, C, H, W] -> [N, Co, Ho, Wo]`, kernel `k`, stride `s`.
@@ -323,24 +324,6 @@ pub fn conv_weight_grad(g: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
         }
     }
     dw
-}
-
-/// A contiguous f32 copy-free view of a CPU tensor's values (a copy only if it was strided).
-fn contiguous(t: FloatTensor<Flex>) -> FloatTensor<Flex> {
-    assert_eq!(t.dtype(), DType::F32, "gemm_conv: f32 tensors only");
-    t.to_contiguous()
-}
-
-fn values(t: &FloatTensor<Flex>) -> &[f32] {
-    let (start, end) = t
-        .layout()
-        .contiguous_offsets()
-        .expect("gemm_conv: contiguous tensor");
-    &t.storage::<f32>()[start..end]
-}
-
-fn flex<const D: usize>(values: Vec<f32>, shape: [usize; D]) -> FloatTensor<Flex> {
-    FloatTensor::<Flex>::from_data(TensorData::new(values, shape))
 }
 
 fn flex_conv_forward(

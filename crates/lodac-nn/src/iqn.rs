@@ -26,16 +26,13 @@
 
 use burn::module::Param;
 use burn::tensor::Distribution;
-use burn::tensor::activation::{relu, sigmoid};
 use serde::{Deserialize, Serialize};
 
+use crate::twin_norm::{NormActivation, twin_norm_act};
 use crate::{Device, Module, Tensor};
 
 /// Number of critics stacked on the leading axis.
 pub const TWIN: usize = 2;
-
-/// LayerNorm epsilon (PyTorch's default).
-const LN_EPS: f64 = 1e-5;
 
 /// Shape of an [`IqnCritic`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -174,15 +171,13 @@ impl TwinLayerNorm {
         }
     }
 
-    /// LayerNorm over the last axis with each critic's own scale and shift.
+    /// `act(LN(x))`: LayerNorm over the last axis with each critic's own scale and shift, then the
+    /// activation, as one fused operation on the CPU ([`twin_norm_act`]).
     ///
     /// # Shapes
     /// - `x`: `[2, rows, d]`; returns the same
-    pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        let mean = x.clone().mean_dim(2);
-        let centred = x - mean;
-        let var = centred.clone().square().mean_dim(2);
-        centred / var.add_scalar(LN_EPS).sqrt() * self.gamma.val() + self.beta.val()
+    pub fn forward(&self, x: Tensor<3>, act: NormActivation) -> Tensor<3> {
+        twin_norm_act(x, self.gamma.val(), self.beta.val(), act)
     }
 }
 
@@ -248,17 +243,21 @@ impl IqnCritic {
         // State-action part, once per (b, m): [2, B*M, H].
         let z = obs.unsqueeze_dim::<3>(1).expand([b, m, f]);
         let x = Tensor::cat(vec![z, actions], 2).reshape([1, b * m, f + a]);
-        let base = relu(self.base_norm.forward(self.base.forward(x)));
+        let base = self
+            .base_norm
+            .forward(self.base.forward(x), NormActivation::Relu);
         // Fraction part, once per (b, n): [2, Bt*N, H].
         let emb = self
             .cosine_embedding(taus)
             .reshape([1, bt * n, self.embedding]);
-        let phi = sigmoid(self.tau_norm.forward(self.tau_embed.forward(emb)));
+        let phi = self
+            .tau_norm
+            .forward(self.tau_embed.forward(emb), NormActivation::Sigmoid);
         // Merge: [2, B, M, 1, H] * [2, Bt, 1, N, H] -> [2, B*M*N, H].
         let hx = base.reshape([TWIN, b, m, 1, h]) * phi.reshape([TWIN, bt, 1, n, h]);
         let mut hx = hx.reshape([TWIN, b * m * n, h]);
         for (layer, norm) in self.hidden.iter().zip(&self.norms) {
-            hx = relu(norm.forward(layer.forward(hx)));
+            hx = norm.forward(layer.forward(hx), NormActivation::Relu);
         }
         self.output.forward(hx).reshape([TWIN, b, m, n])
     }

@@ -13,6 +13,8 @@
 //! - [`actor`] — [`TanhGaussianActor`] (SAC's tanh-squashed Gaussian policy) and [`TwinQ`] critics.
 //! - [`iqn`] — [`IqnCritic`]: twin implicit quantile critics (CODAC's `QuantileMlp`) as one batched
 //!   network.
+//! - [`twin_norm`] — the twin critics' LayerNorm and activation fused into one CPU operation with its
+//!   own backward pass ([`gemm_conv`] does the same for the world model's convolutions).
 //! - [`noise`] — standard normal noise drawn on the host from a seeded generator.
 //! - [`ops`] — [`logsumexp`].
 //! - [`checkpoint`] — named modules and tensors in one safetensors file with JSON metadata, shape-checked
@@ -59,6 +61,7 @@ pub mod actor;
 pub mod checkpoint;
 pub mod conv;
 pub mod device;
+mod flex_util;
 pub mod gaussian;
 pub mod gemm_conv;
 pub mod gru;
@@ -69,6 +72,7 @@ pub mod ops;
 pub mod optim;
 pub mod polyak;
 pub mod rssm;
+pub mod twin_norm;
 pub mod world_model;
 
 /// The tensor library, re-exported so that other crates can `#[derive(Module)]` without naming it in
@@ -97,4 +101,5 @@ pub use ops::logsumexp;
 pub use optim::{Adam, AdamConfig, GradNorm, GradientsParams, clip_grad_norm, global_grad_norm};
 pub use polyak::{polyak_update, target_network};
 pub use rssm::{EnsembleHeads, LatentSeq, Rssm, RssmConfig};
+pub use twin_norm::{NormActivation, twin_norm_act};
 pub use world_model::{REWARD_MIN_STD, WorldModel, WorldModelNetConfig};

@@ -9,5 +9,6 @@ mod checkpoint;
 mod common;
 mod gemm_conv;
 mod nn;
+mod twin_norm;
 mod world_model_golden;
 mod world_model_nets;
