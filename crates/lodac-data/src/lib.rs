@@ -57,6 +57,6 @@ pub use relabel::{
     Calibration, RelabelStats, StochasticReward, calibrate_r_bar, clean_rewards, fraction_above,
     relabel,
 };
-pub use replay::{HostBatch, ReplayBuffer};
+pub use replay::{HostBatch, LatentGeometry, ReplayBuffer};
 pub use sample::{SequenceBatch, TransitionBatch};
 pub use writer::{DatasetWriter, episode_file_name, is_partial, partial_dir, write_episode};

@@ -6,6 +6,7 @@ use std::path::Path;
 
 use rand::RngExt;
 use rand::rngs::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
 
 /// A ring buffer of `(obs, action, reward, next_obs, terminal)` transitions, stored as flat f32 arrays.
 ///
@@ -200,8 +201,11 @@ impl ReplayBuffer {
     ///
     /// # Errors
     /// `InvalidData`, naming the file, if its size is not that of `len` transitions of these dims
-    /// (truncated, or from another run), if `len` or `pos` do not fit `capacity`, or if a stored value
-    /// is NaN or infinite (a corrupted file, or one saved by a run that had already diverged).
+    /// (truncated, or from another run; sizes past 2^64 bytes included), if `len` or `pos` do not fit
+    /// `capacity` (a ring that is not full has its next slot at `len`), or if a stored value is NaN or
+    /// infinite (a corrupted file, or one saved by a run that had already diverged). Nothing is
+    /// allocated before the size check, so the numbers cannot make it allocate more than the file
+    /// holds. An I/O error also names the file.
     pub fn load(
         path: &Path,
         obs_dim: usize,
@@ -220,22 +224,30 @@ impl ReplayBuffer {
         // Checked: `len` and the dims come from a state file that may itself be corrupt.
         let expected = obs_dim
             .checked_mul(2)
-            .and_then(|x| x.checked_add(action_dim + 2))
+            .and_then(|x| x.checked_add(action_dim))
+            .and_then(|x| x.checked_add(2))
             .and_then(|row| row.checked_mul(len))
             .and_then(|floats| floats.checked_mul(4))
-            .map(|bytes| bytes as u64);
-        let actual = std::fs::metadata(path)?.len();
-        if expected != Some(actual) || len > b.capacity || pos >= b.capacity {
+            .and_then(|bytes| u64::try_from(bytes).ok());
+        let named =
+            |e: std::io::Error| std::io::Error::new(e.kind(), format!("{}: {e}", path.display()));
+        let actual = std::fs::metadata(path).map_err(named)?.len();
+        // Until the ring is full, the next slot is the count (`push`); a position elsewhere is a
+        // corrupt state.
+        let ring_ok = len == b.capacity || pos == len;
+        if expected != Some(actual) || len > b.capacity || pos >= b.capacity || !ring_ok {
             let expected = expected.map_or("more than 2^64".to_string(), |e| e.to_string());
             return Err(invalid(format!(
                 "{actual} bytes, expected {expected} for {len} transitions (obs {obs_dim}, action \
                  {action_dim}, capacity {capacity}, position {pos}); truncated or from another run?"
             )));
         }
-        let mut file = std::io::BufReader::with_capacity(1 << 20, std::fs::File::open(path)?);
+        let file = std::fs::File::open(path).map_err(named)?;
+        let mut file = std::io::BufReader::with_capacity(1 << 20, file);
         let mut read = |part: &str, n: usize| -> std::io::Result<Vec<f32>> {
+            // `n * 4` bytes of the file, whose size was checked above: never more than it holds.
             let mut bytes = vec![0u8; n * 4];
-            file.read_exact(&mut bytes)?;
+            file.read_exact(&mut bytes).map_err(named)?;
             let values: Vec<f32> = bytes
                 .chunks_exact(4)
                 .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
@@ -256,6 +268,88 @@ impl ReplayBuffer {
         b.terminals = read("terminals", len)?;
         b.pos = pos;
         Ok(b)
+    }
+}
+
+/// The geometry of `B_latent`'s file, stored beside it as JSON (an offline agent run's
+/// `latent/b_latent.json` next to `latent/b_latent.f32`): the buffer holds exactly `transitions`
+/// transitions (its capacity, and the ring is full, so the next slot is 0).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LatentGeometry {
+    /// Stored transitions.
+    pub transitions: usize,
+    /// Feature (observation) size of each row.
+    pub feat_dim: usize,
+    /// Action size of each row.
+    pub action_dim: usize,
+}
+
+impl LatentGeometry {
+    /// Read a geometry file written by [`write`](Self::write).
+    ///
+    /// # Errors
+    /// The I/O error, or `InvalidData` if it is not this JSON object; both name the file.
+    pub fn read(path: &Path) -> std::io::Result<Self> {
+        let named =
+            |e: std::io::Error| std::io::Error::new(e.kind(), format!("{}: {e}", path.display()));
+        let text = std::fs::read(path).map_err(named)?;
+        serde_json::from_slice(&text).map_err(|e| {
+            std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                format!("{}: not a B_latent geometry ({e})", path.display()),
+            )
+        })
+    }
+
+    /// Write as pretty JSON, atomically.
+    pub fn write(&self, path: &Path) -> std::io::Result<()> {
+        let text = serde_json::to_string_pretty(self).map_err(std::io::Error::other)?;
+        lodac_core::fs::atomic_write(path, text)
+    }
+
+    /// Read the buffer file `file` this geometry describes, checking that its rows have the sizes the
+    /// caller expects (`feat_dim`, `action_dim`: the world model's and the dataset's).
+    ///
+    /// # Errors
+    /// `InvalidData` naming `meta` (the geometry's file, for the message) if the sizes differ, or
+    /// [`ReplayBuffer::load`]'s errors, naming `file`.
+    pub fn load_buffer(
+        &self,
+        meta: &Path,
+        file: &Path,
+        feat_dim: usize,
+        action_dim: usize,
+    ) -> std::io::Result<ReplayBuffer> {
+        if (self.feat_dim, self.action_dim) != (feat_dim, action_dim) {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                format!(
+                    "{}: features {} / actions {} do not match the world model ({feat_dim}) and \
+                     dataset ({action_dim})",
+                    meta.display(),
+                    self.feat_dim,
+                    self.action_dim
+                ),
+            ));
+        }
+        let n = self.transitions;
+        ReplayBuffer::load(file, feat_dim, action_dim, n.max(1), n, n % n.max(1))
+    }
+}
+
+impl ReplayBuffer {
+    /// Read a buffer saved with a [`LatentGeometry`] beside it (`B_latent`): the geometry from `meta`,
+    /// the transitions from `file`, whose rows must have `feat_dim` features and `action_dim` actions.
+    ///
+    /// # Errors
+    /// Those of [`LatentGeometry::read`] and [`LatentGeometry::load_buffer`]; each names its file.
+    pub fn load_with_geometry(
+        meta: &Path,
+        file: &Path,
+        feat_dim: usize,
+        action_dim: usize,
+    ) -> std::io::Result<Self> {
+        LatentGeometry::read(meta)?.load_buffer(meta, file, feat_dim, action_dim)
     }
 }
 

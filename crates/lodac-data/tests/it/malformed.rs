@@ -608,3 +608,136 @@ fn every_truncated_or_corrupted_buffer_file_is_an_error_naming_it() {
         names_it(e);
     }
 }
+
+/// A 2-transition buffer of 3 features and 2 actions, saved to `dir/name`.
+fn saved_buffer(dir: &Path, name: &str) -> (PathBuf, lodac_data::ReplayBuffer) {
+    let path = dir.join(name);
+    let mut b = lodac_data::ReplayBuffer::new(3, 2, 2);
+    b.push(&[1.0, 2.0, 3.0], &[0.5, -0.5], 1.0, &[2.0, 3.0, 4.0], false);
+    b.push(&[2.0, 3.0, 4.0], &[0.25, 0.0], -1.0, &[0.0, 0.0, 0.0], true);
+    b.save(&path).expect("save");
+    (path, b)
+}
+
+/// An action size near `usize::MAX` whose row size `2 * obs + action + 2` wraps to the file's own
+/// row size made the size check pass and the reader then ask for `len * action` floats (a panic in
+/// a debug build, an allocation of the wrapped size in a release one). Found by review while the
+/// `latent_buffer` fuzz target was written; the size is now computed with checked arithmetic.
+#[test]
+fn a_buffer_action_size_that_wraps_the_row_size_is_an_error() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (path, _) = saved_buffer(dir.path(), "synthetic-000002.f32");
+    // 2 transitions of 2 * 3 + 2 + 2 = 10 floats: 80 bytes. With an action size of 2^64 - 2,
+    // `action + 2` wrapped to 0, so 2 transitions of obs 5 gave the same 80 bytes; with 2^64 - 1 it
+    // wrapped to 1, and 4 transitions of obs 2 did.
+    for (obs, act, n) in [(5, usize::MAX - 1, 2), (2, usize::MAX, 4)] {
+        let e =
+            std::panic::catch_unwind(|| lodac_data::ReplayBuffer::load(&path, obs, act, n, n, 0))
+                .expect("the reader panicked on an action size that wraps the row size")
+                .expect_err("wrapping action size");
+        assert_eq!(e.kind(), std::io::ErrorKind::InvalidData, "{e}");
+        assert!(
+            e.to_string().contains("synthetic-000002.f32") && e.to_string().contains("2^64"),
+            "{e}"
+        );
+    }
+}
+
+/// A position other than the count in a buffer that is not full is a corrupt state (until the ring
+/// is full, `push` keeps the next slot at the count); a full one may be at any slot. A missing file
+/// is an error naming it.
+#[test]
+fn a_buffer_position_that_does_not_fit_its_count_is_an_error() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (path, b) = saved_buffer(dir.path(), "synthetic-000003.f32");
+    for pos in [0, 1] {
+        let full = lodac_data::ReplayBuffer::load(&path, 3, 2, 2, 2, pos).expect("a full ring");
+        assert_eq!((full.rows(), full.position()), (b.rows(), pos));
+    }
+    assert!(lodac_data::ReplayBuffer::load(&path, 3, 2, 3, 2, 2).is_ok());
+    for pos in [0, 1] {
+        let e = lodac_data::ReplayBuffer::load(&path, 3, 2, 3, 2, pos).expect_err("position");
+        assert!(
+            e.to_string().contains("synthetic-000003.f32")
+                && e.to_string().contains(&format!("position {pos}")),
+            "{e}"
+        );
+    }
+    let missing = dir.path().join("synthetic-000009.f32");
+    let e = lodac_data::ReplayBuffer::load(&missing, 3, 2, 3, 2, 2).expect_err("missing");
+    assert!(e.to_string().contains("synthetic-000009.f32"), "{e}");
+}
+
+/// `latent/b_latent.json` and `latent/b_latent.f32` as a resumed agent run reads them
+/// (`ReplayBuffer::load_with_geometry`): the round trip, and a geometry that is not JSON, lacks a
+/// field, has other sizes than the model's, or claims more transitions than the file holds (up to
+/// `usize::MAX`, nothing allocated for them): each an error naming the file at fault.
+#[test]
+fn a_bad_latent_geometry_is_an_error_naming_its_file() {
+    use lodac_data::{LatentGeometry, ReplayBuffer};
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (file, b) = saved_buffer(dir.path(), "b_latent.f32");
+    let meta = dir.path().join("b_latent.json");
+    let geometry = LatentGeometry {
+        transitions: 2,
+        feat_dim: 3,
+        action_dim: 2,
+    };
+    geometry.write(&meta).expect("write");
+    // The format of the file lodac-algos wrote before the type moved here.
+    assert_eq!(
+        fs::read_to_string(&meta).expect("read"),
+        "{\n  \"transitions\": 2,\n  \"feat_dim\": 3,\n  \"action_dim\": 2\n}"
+    );
+    assert_eq!(LatentGeometry::read(&meta).expect("read"), geometry);
+    let loaded = ReplayBuffer::load_with_geometry(&meta, &file, 3, 2).expect("load");
+    assert_eq!((loaded.rows(), loaded.position()), (b.rows(), 0));
+
+    let fails = |json: &str, feat: usize, act: usize, names: &str| {
+        fs::write(&meta, json).expect("write");
+        let e =
+            std::panic::catch_unwind(|| ReplayBuffer::load_with_geometry(&meta, &file, feat, act))
+                .expect("the reader panicked")
+                .expect_err(json);
+        assert_eq!(e.kind(), std::io::ErrorKind::InvalidData, "{e}");
+        assert!(e.to_string().contains(names), "{json}: {e}");
+    };
+    fails("", 3, 2, "b_latent.json");
+    fails("[2, 3]", 3, 2, "b_latent.json");
+    fails(
+        r#"{"transitions": "2", "feat_dim": 3, "action_dim": 2}"#,
+        3,
+        2,
+        "b_latent.json",
+    );
+    fails(
+        r#"{"transitions": 2, "feat_dim": 3}"#,
+        3,
+        2,
+        "b_latent.json",
+    );
+    fails(
+        r#"{"transitions": -1, "feat_dim": 3, "action_dim": 2}"#,
+        3,
+        2,
+        "b_latent.json",
+    );
+    let json = |n: &str, f: &str, a: &str| {
+        format!(r#"{{"transitions": {n}, "feat_dim": {f}, "action_dim": {a}}}"#)
+    };
+    fails(&json("2", "3", "2"), 4, 2, "do not match the world model");
+    fails(&json("2", "3", "2"), 3, 1, "b_latent.json");
+    fails(&json("3", "3", "2"), 3, 2, "b_latent.f32");
+    fails(&json("1", "3", "2"), 3, 2, "b_latent.f32");
+    let max = usize::MAX.to_string();
+    fails(&json(&max, "3", "2"), 3, 2, "b_latent.f32");
+    fails(
+        &json(&max, &max, &max),
+        usize::MAX,
+        usize::MAX,
+        "b_latent.f32",
+    );
+    let missing = dir.path().join("nothing.json");
+    let e = ReplayBuffer::load_with_geometry(&missing, &file, 3, 2).expect_err("missing");
+    assert!(e.to_string().contains("nothing.json"), "{e}");
+}
