@@ -4,7 +4,8 @@
 //!
 //! ```text
 //! latent/b_latent.f32              B_latent (ReplayBuffer::save layout); built once, reused on resume
-//! latent/b_latent.json             its geometry (transitions, feature and action sizes)
+//! latent/b_latent.json             its geometry (lodac_data::LatentGeometry: transitions, feature
+//!                                  and action sizes)
 //! checkpoints/agent.safetensors    the agent (LatentAgent::add_to_checkpoint) and a `state` blob
 //!                                  (OfflineState: iteration, B_synthetic's file and geometry)
 //! checkpoints/synthetic-{it:06}.f32  B_synthetic at that checkpoint (older ones deleted after)
@@ -33,7 +34,7 @@ use super::config::OfflineConfig;
 use super::evaluate::evaluate_policy;
 use crate::agent::LatentAgent;
 use crate::sac::MetricSink;
-use lodac_data::ReplayBuffer;
+use lodac_data::{LatentGeometry, ReplayBuffer};
 
 /// What to train.
 pub struct OfflineRun<'a> {
@@ -65,14 +66,6 @@ pub struct OfflineState {
     pub synthetic_len: usize,
     /// Its next slot.
     pub synthetic_pos: usize,
-}
-
-/// `latent/b_latent.json`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-struct LatentGeometry {
-    transitions: usize,
-    feat_dim: usize,
-    action_dim: usize,
 }
 
 /// What a training did.
@@ -110,22 +103,8 @@ fn latent(
     let feat_dim = run.model.rssm.deter_size() + run.model.rssm.stoch_size();
     let action_dim = run.dataset.action_dim();
     if run.resume && file.is_file() && meta.is_file() {
-        let text = std::fs::read_to_string(&meta)
-            .with_context(|| format!("reading {}", meta.display()))?;
-        let g: LatentGeometry =
-            serde_json::from_str(&text).with_context(|| format!("parsing {}", meta.display()))?;
-        if (g.feat_dim, g.action_dim) != (feat_dim, action_dim) {
-            bail!(
-                "{}: features {} / actions {} do not match the world model ({feat_dim}) and dataset \
-                 ({action_dim})",
-                meta.display(),
-                g.feat_dim,
-                g.action_dim
-            );
-        }
-        let n = g.transitions;
-        return ReplayBuffer::load(&file, feat_dim, action_dim, n.max(1), n, n % n.max(1))
-            .with_context(|| format!("loading {}", file.display()));
+        return ReplayBuffer::load_with_geometry(&meta, &file, feat_dim, action_dim)
+            .with_context(|| format!("resuming B_latent from {}", dir.display()));
     }
     let episodes = run.dataset.num_episodes();
     let buffer = latent_buffer(
@@ -144,12 +123,13 @@ fn latent(
     buffer
         .save(&file)
         .with_context(|| format!("writing {}", file.display()))?;
-    let g = LatentGeometry {
+    let geometry = LatentGeometry {
         transitions: buffer.len(),
         feat_dim,
         action_dim,
     };
-    lodac_core::fs::atomic_write(&meta, serde_json::to_string_pretty(&g)?)
+    geometry
+        .write(&meta)
         .with_context(|| format!("writing {}", meta.display()))?;
     Ok(buffer)
 }
@@ -187,6 +167,19 @@ pub fn train_offline(
         agent
             .load_from_checkpoint(&r)
             .with_context(|| format!("resuming the agent from {}", ck_path.display()))?;
+        // `save` writes a bare file name; anything else (a path, `..`) would read outside
+        // `checkpoints/`.
+        let plain = Path::new(&state.synthetic_file)
+            .file_name()
+            .is_some_and(|n| n == state.synthetic_file.as_str());
+        if !plain {
+            bail!(
+                "{}: `state` blob: B_synthetic's file {:?} is not a file name in {}",
+                ck_path.display(),
+                state.synthetic_file,
+                ck_dir.display()
+            );
+        }
         let file = ck_dir.join(&state.synthetic_file);
         let synthetic = ReplayBuffer::load(
             &file,

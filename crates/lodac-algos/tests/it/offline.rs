@@ -347,3 +347,59 @@ fn the_loop_resumed_from_a_checkpoint_equals_an_uninterrupted_one() {
         .collect();
     assert_eq!(synthetic.len(), 1, "older B_synthetic files are deleted");
 }
+
+/// A resume reads `latent/b_latent.json` and the agent checkpoint's `state` blob as outside bytes: a
+/// corrupt geometry, or a `state` naming B_synthetic's file outside `checkpoints/` (a path, `..`), is
+/// an error naming the file at fault, never a panic or a read elsewhere.
+#[test]
+fn a_resume_from_a_corrupt_geometry_or_state_is_an_error_naming_the_file() {
+    let data = dataset(40);
+    let model = model();
+    let dir = tempfile::tempdir().expect("tempdir");
+    run_loop(dir.path(), &data, &model, 2, false);
+    let cfg = loop_config(4);
+    let resume = || {
+        let run = OfflineRun {
+            config: &cfg,
+            model: &model,
+            dataset: &data,
+            eval_env: env(),
+            penalty_lambda: 1.0,
+            dir: dir.path().to_path_buf(),
+            resume: true,
+        };
+        let mut agent = ToyAgent::new(2);
+        let seeds = SeedTree::new(6);
+        let mut sink: Vec<(String, u64, f64)> = Vec::new();
+        let e = train_offline(&run, &mut agent, &seeds, &default_device(), &mut sink)
+            .expect_err("a corrupt resume");
+        format!("{e:#}")
+    };
+
+    let meta = dir.path().join("latent").join("b_latent.json");
+    let geometry = std::fs::read(&meta).expect("geometry");
+    std::fs::write(&meta, b"{\"transitions\": 40,").expect("write");
+    let e = resume();
+    assert!(
+        e.contains("b_latent.json") && e.contains("not a B_latent geometry"),
+        "{e}"
+    );
+    std::fs::write(&meta, &geometry).expect("restore");
+
+    let ck = lodac_algos::offline::agent_checkpoint(dir.path());
+    let r = CheckpointReader::open(&ck).expect("open");
+    let mut state: serde_json::Value =
+        serde_json::from_slice(r.bytes("state").expect("state")).expect("json");
+    for name in ["../latent/b_latent.f32", "/etc/hostname", "..", ""] {
+        state["synthetic_file"] = name.into();
+        let mut w = CheckpointWriter::new(r.meta().step, r.meta().config.clone());
+        w.add_bytes("toy", r.bytes("toy").expect("toy").to_vec())
+            .add_bytes("state", serde_json::to_vec(&state).expect("json"));
+        w.save(&ck).expect("save");
+        let e = resume();
+        assert!(
+            e.contains("agent.safetensors") && e.contains("is not a file name"),
+            "{name}: {e}"
+        );
+    }
+}
