@@ -14,9 +14,9 @@
 //! The two critics are not two modules: every weight carries a leading axis of size 2 (`[2, d_in,
 //! d_out]`) and each layer is one batched matmul, so a forward pass over `B` states, `M` actions per
 //! state and `N` fractions per state is a fixed number of kernels whatever `B`, `M`, `N` (no loop over
-//! critics, samples, quantiles or CQL actions). The state-action part is computed once per `(b, m)`
-//! and the fraction embedding once per `(b, n)`; only the product and the layers after it run on all
-//! `B * M * N` combinations.
+//! critics, samples, quantiles or CQL actions). The first layer's state product is computed once per
+//! `b`, its action product and LayerNorm once per `(b, m)`, and the fraction embedding once per
+//! `(b, n)`; only the product and the layers after it run on all `B * M * N` combinations.
 //!
 //! Initialisation is PyTorch's `nn.Linear` default, `U(-1/sqrt(fan_in), 1/sqrt(fan_in))` for weights and
 //! biases (as [`MlpConfig`](crate::MlpConfig); CODAC keeps these defaults for `QuantileMlp`), drawn
@@ -240,12 +240,21 @@ impl IqnCritic {
             "IqnCritic::forward: obs has {b} rows, actions {ba}, taus {bt} (must be {b} or 1)"
         );
         let h = self.hidden_size();
-        // State-action part, once per (b, m): [2, B*M, H].
-        let z = obs.unsqueeze_dim::<3>(1).expand([b, m, f]);
-        let x = Tensor::cat(vec![z, actions], 2).reshape([1, b * m, f + a]);
+        // State-action part: Linear([z, a]) = z W_z + a W_a + b, with the state's product once per
+        // b and only the action's per (b, m) (with M = 30 CQL actions this was most of the critic's
+        // matrix work), then LN and ReLU per (b, m): [2, B*M, H].
+        let weight = self.base.weight.val();
+        let w_z = weight.clone().slice([0..TWIN, 0..f, 0..h]);
+        let w_a = weight.slice([0..TWIN, f..f + a, 0..h]);
+        let state = obs.reshape([1, b, f]).expand([TWIN, b, f]).matmul(w_z) + self.base.bias.val();
+        let action = actions
+            .reshape([1, b * m, a])
+            .expand([TWIN, b * m, a])
+            .matmul(w_a);
+        let x = state.reshape([TWIN, b, 1, h]) + action.reshape([TWIN, b, m, h]);
         let base = self
             .base_norm
-            .forward(self.base.forward(x), NormActivation::Relu);
+            .forward(x.reshape([TWIN, b * m, h]), NormActivation::Relu);
         // Fraction part, once per (b, n): [2, Bt*N, H].
         let emb = self
             .cosine_embedding(taus)
