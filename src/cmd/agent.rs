@@ -147,7 +147,7 @@ struct Sink {
     progress: Progress,
 }
 
-impl lodac_algos::sac::MetricSink for Sink {
+impl lodac_algos::MetricSink for Sink {
     fn scalar(&mut self, tag: &str, step: u64, value: f64) -> anyhow::Result<()> {
         Ok(self.metrics.scalar(tag, step, value)?)
     }

@@ -4,7 +4,8 @@
 
 use anyhow::Context;
 use clap::{Args, Subcommand};
-use lodac_algos::sac::{MetricSink, TrainOptions, train};
+use lodac_algos::MetricSink;
+use lodac_algos::sac::{TrainOptions, train};
 use lodac_core::SeedTree;
 use lodac_log::run_dir::RunDir;
 use lodac_log::{Metrics, Progress};

@@ -51,4 +51,4 @@ pub use lodac_o::{LodacO, LodacOConfig, LodacOLearner};
 pub use lompo::{Lompo, LompoConfig, LompoLearner};
 pub use registry::{Algo, AlgoConfigs};
 pub use sac::{SacConfig, SacLearner};
-pub use shared::{Batch, LogScalar};
+pub use shared::{Batch, LogScalar, MetricSink};

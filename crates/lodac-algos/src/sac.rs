@@ -20,8 +20,7 @@ pub use config::SacConfig;
 pub use learner::{SacLearner, UpdateMetrics, load_policy, policy_action};
 pub use run::{ReplayPart, SacRun, select_expert, select_medium, select_replay};
 pub use train::{
-    EpisodeFile, MetricSink, PolicyIndex, PolicyIndexEntry, ResumeState, TrainOptions,
-    TrainSummary, train,
+    EpisodeFile, PolicyIndex, PolicyIndexEntry, ResumeState, TrainOptions, TrainSummary, train,
 };
 pub use update::{
     ActorMetrics, CriticMetrics, SacNets, update_actor, update_critic, update_temperature,

@@ -1,6 +1,6 @@
 //! The building blocks every algorithm uses (DESIGN.md section 11): the device batch of transitions,
 //! the learned log-scalar (SAC's temperature, LODAC's temperature and CQL Lagrange multiplier,
-//! COMBO's temperature), and reading one-element tensors. The host-side replay buffer is
+//! COMBO's temperature), reading one-element tensors, and the [`MetricSink`] training loops report to. The host-side replay buffer is
 //! [`lodac_data::ReplayBuffer`]. What two algorithms share belongs here (or in
 //! [`crate::distributional`] and [`crate::twin_q`]) rather than in either of them.
 
@@ -162,4 +162,25 @@ pub(crate) fn check_range(
         return Err(format!("{key} = {value} must be in {open}{lo}, {hi}]"));
     }
     Ok(())
+}
+
+/// Where a training loop's metrics go: `lodac_log::Metrics` behind the binary's progress bar, a vector
+/// in tests. SAC's behaviour training and the offline agents' Algorithm 1 both report through it.
+pub trait MetricSink {
+    /// Log one scalar.
+    fn scalar(&mut self, tag: &str, step: u64, value: f64) -> anyhow::Result<()>;
+    /// Flush (called after each evaluation, before the checkpoint is written).
+    fn flush(&mut self) -> anyhow::Result<()> {
+        Ok(())
+    }
+    /// Progress report: called after every step, with a message after each evaluation.
+    fn progress(&mut self, _step: u64, _message: Option<&str>) {}
+}
+
+/// Collects `(tag, step, value)` (tests, quick looks).
+impl MetricSink for Vec<(String, u64, f64)> {
+    fn scalar(&mut self, tag: &str, step: u64, value: f64) -> anyhow::Result<()> {
+        self.push((tag.to_string(), step, value));
+        Ok(())
+    }
 }

@@ -33,7 +33,7 @@ use super::buffers::{RolloutPolicy, latent_buffer, push_rollout, synthetic_rollo
 use super::config::OfflineConfig;
 use super::evaluate::evaluate_policy;
 use crate::agent::LatentAgent;
-use crate::sac::MetricSink;
+use crate::shared::MetricSink;
 use lodac_data::{LatentGeometry, ReplayBuffer};
 
 /// What to train.

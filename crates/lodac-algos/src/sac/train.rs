@@ -47,27 +47,8 @@ use serde::{Deserialize, Serialize};
 
 use super::config::SacConfig;
 use super::learner::{SacLearner, policy_action};
+use crate::shared::MetricSink;
 use lodac_data::ReplayBuffer;
-
-/// Where metrics go ([`lodac_log::Metrics`](https://docs.rs) in the binary, a vector in tests).
-pub trait MetricSink {
-    /// Log one scalar.
-    fn scalar(&mut self, tag: &str, step: u64, value: f64) -> anyhow::Result<()>;
-    /// Flush (called after each evaluation, before the checkpoint is written).
-    fn flush(&mut self) -> anyhow::Result<()> {
-        Ok(())
-    }
-    /// Progress report: called after every step, with a message after each evaluation.
-    fn progress(&mut self, _step: u64, _message: Option<&str>) {}
-}
-
-/// Collects `(tag, step, value)` (tests, quick looks).
-impl MetricSink for Vec<(String, u64, f64)> {
-    fn scalar(&mut self, tag: &str, step: u64, value: f64) -> anyhow::Result<()> {
-        self.push((tag.to_string(), step, value));
-        Ok(())
-    }
-}
 
 /// What to train.
 #[derive(Clone, Debug)]
