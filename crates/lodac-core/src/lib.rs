@@ -1,6 +1,7 @@
 //! Vocabulary shared by every lodac crate, with no tensor backend: the seed tree, risk measures and
 //! statistics, the layered configuration machinery, atomic file writes, and the `Env` trait.
 
+pub mod checkpoint;
 pub mod config;
 pub mod env;
 pub mod fs;

@@ -23,12 +23,13 @@ use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::{Path, PathBuf};
 
 use burn::module::{ModuleMapper, ModuleVisitor, Param};
-use safetensors::{Dtype, SafeTensors, tensor::TensorView};
+use safetensors::{Dtype, tensor::TensorView};
 
 use crate::{Adam, Device, Module, Tensor, TensorData};
 
-/// Version of the file layout described in the [module docs](self); bumped on incompatible changes.
-pub const CHECKPOINT_FORMAT_VERSION: u32 = 1;
+// The file's bytes are parsed without the tensor backend (lodac-core), so that the `checkpoint`
+// fuzz target runs the same parser; the format version, metadata and error types live there too.
+pub use lodac_core::checkpoint::{CHECKPOINT_FORMAT_VERSION, CheckpointError, CheckpointMeta};
 
 /// A tensor held in host memory: row-major f32 values and their shape.
 #[derive(Clone, Debug, PartialEq)]
@@ -62,121 +63,6 @@ impl HostTensor {
             )
         })
     }
-}
-
-/// Metadata stored with the tensors.
-#[derive(Clone, Debug, PartialEq)]
-pub struct CheckpointMeta {
-    /// Layout version the file was written with.
-    pub format_version: u32,
-    /// Training step (gradient updates) at which it was written.
-    pub step: u64,
-    /// The run's configuration.
-    pub config: serde_json::Value,
-}
-
-/// Why a checkpoint could not be written or read. Every variant names the file.
-#[derive(Debug, thiserror::Error)]
-pub enum CheckpointError {
-    /// Reading or writing the file failed.
-    #[error("checkpoint {path}: {error}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// The OS error (shown in the message, so not also a `source`: a `{:#}` chain would print it
-        /// twice).
-        error: std::io::Error,
-    },
-    /// The bytes are not a valid safetensors file (truncated, corrupt header, bad offsets).
-    #[error("checkpoint {path}: not a valid safetensors file ({message}); truncated or corrupt?")]
-    Corrupt {
-        /// The file.
-        path: PathBuf,
-        /// The parser's complaint.
-        message: String,
-    },
-    /// The `__metadata__` entries are missing or malformed, or the version is not this build's.
-    #[error("checkpoint {path}: metadata: {message}")]
-    Metadata {
-        /// The file.
-        path: PathBuf,
-        /// What is wrong.
-        message: String,
-    },
-    /// A tensor the module needs is not in the file.
-    #[error("checkpoint {path}: tensor `{name}` is missing (different model architecture?)")]
-    Missing {
-        /// The file.
-        path: PathBuf,
-        /// The tensor name.
-        name: String,
-    },
-    /// The file has a tensor under the module's prefix that the module has no parameter for.
-    #[error(
-        "checkpoint {path}: tensor `{name}` has no matching parameter in the module (different model architecture?)"
-    )]
-    Unexpected {
-        /// The file.
-        path: PathBuf,
-        /// The tensor name.
-        name: String,
-    },
-    /// A tensor's shape differs from the module's parameter.
-    #[error(
-        "checkpoint {path}: tensor `{name}` has shape {found:?} in the file but the module expects {expected:?}"
-    )]
-    ShapeMismatch {
-        /// The file.
-        path: PathBuf,
-        /// The tensor name.
-        name: String,
-        /// The module's shape.
-        expected: Vec<usize>,
-        /// The file's shape.
-        found: Vec<usize>,
-    },
-    /// A tensor has another rank than asked for.
-    #[error(
-        "checkpoint {path}: tensor `{name}` has shape {found:?} in the file but a rank-{expected_rank} tensor was asked for"
-    )]
-    RankMismatch {
-        /// The file.
-        path: PathBuf,
-        /// The tensor name.
-        name: String,
-        /// The rank asked for.
-        expected_rank: usize,
-        /// The file's shape.
-        found: Vec<usize>,
-    },
-    /// A tensor is stored in a dtype other than f32.
-    #[error("checkpoint {path}: tensor `{name}` has dtype {dtype}, expected F32")]
-    Dtype {
-        /// The file.
-        path: PathBuf,
-        /// The tensor name.
-        name: String,
-        /// The stored dtype.
-        dtype: String,
-    },
-    /// An optimizer state could not be serialised or restored.
-    #[error("checkpoint {path}: optimizer state `{name}`: {message}")]
-    Optimizer {
-        /// The file.
-        path: PathBuf,
-        /// The blob name.
-        name: String,
-        /// What went wrong.
-        message: String,
-    },
-    /// Two tensors were added under the same name.
-    #[error("checkpoint {path}: tensor `{name}` added twice")]
-    Duplicate {
-        /// The file.
-        path: PathBuf,
-        /// The tensor name.
-        name: String,
-    },
 }
 
 /// Collects a checkpoint in memory; [`save`](Self::save) writes it.
@@ -430,99 +316,32 @@ impl CheckpointReader {
         Self::from_bytes(path, &bytes)
     }
 
-    /// Parse checkpoint bytes; `path` is only used in error messages.
+    /// Parse checkpoint bytes; `path` is only used in error messages. The parsing and validation
+    /// are [`lodac_core::checkpoint::parse_checkpoint`]'s.
     pub fn from_bytes(path: PathBuf, bytes: &[u8]) -> Result<Self, CheckpointError> {
-        let corrupt = |e: safetensors::SafeTensorError| CheckpointError::Corrupt {
-            path: path.clone(),
-            message: e.to_string(),
-        };
-        let st = SafeTensors::deserialize(bytes).map_err(corrupt)?;
-        let (_, header) = SafeTensors::read_metadata(bytes).map_err(corrupt)?;
-        let meta_err = |message: String| CheckpointError::Metadata {
-            path: path.clone(),
-            message,
-        };
-        let entries = header
-            .metadata()
-            .as_ref()
-            .ok_or_else(|| meta_err("no __metadata__ (not written by lodac?)".into()))?;
-        let get = |key: &str| {
-            entries
-                .get(key)
-                .ok_or_else(|| meta_err(format!("no `{key}` entry (not written by lodac?)")))
-        };
-        let format_version: u32 = get("format_version")?
-            .parse()
-            .map_err(|e| meta_err(format!("format_version: {e}")))?;
-        if format_version != CHECKPOINT_FORMAT_VERSION {
-            return Err(meta_err(format!(
-                "format version {format_version}, this build reads version {CHECKPOINT_FORMAT_VERSION}"
-            )));
-        }
-        let step: u64 = get("step")?
-            .parse()
-            .map_err(|e| meta_err(format!("step: {e}")))?;
-        let config: serde_json::Value = serde_json::from_str(get("config")?)
-            .map_err(|e| meta_err(format!("config is not JSON: {e}")))?;
-
-        let param_ids: BTreeMap<String, u64> = match entries.get("param_ids") {
-            None => BTreeMap::new(),
-            Some(text) => {
-                let raw: BTreeMap<String, String> = serde_json::from_str(text)
-                    .map_err(|e| meta_err(format!("param_ids is not a JSON object: {e}")))?;
-                raw.into_iter()
-                    .map(|(k, v)| {
-                        v.parse::<u64>()
-                            .map(|id| (k.clone(), id))
-                            .map_err(|e| meta_err(format!("param_ids[{k}]: {e}")))
-                    })
-                    .collect::<Result<_, _>>()?
-            }
-        };
-
-        let mut tensors = BTreeMap::new();
-        let mut blobs = BTreeMap::new();
-        for (name, view) in st.iter() {
-            if view.dtype() == Dtype::U8 && view.shape().len() == 1 {
-                blobs.insert(name.to_string(), view.data().to_vec());
-                continue;
-            }
-            if view.dtype() != Dtype::F32 {
-                return Err(CheckpointError::Dtype {
-                    path: path.clone(),
-                    name: name.to_string(),
-                    dtype: format!("{:?}", view.dtype()),
-                });
-            }
-            let data = view
-                .data()
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .collect();
-            tensors.insert(
-                name.to_string(),
-                HostTensor {
-                    shape: view.shape().to_vec(),
-                    data,
-                },
-            );
-        }
+        let parsed = lodac_core::checkpoint::parse_checkpoint(&path, bytes)?;
+        let tensors = parsed
+            .tensors
+            .into_iter()
+            .map(|(name, (shape, data))| (name, HostTensor { shape, data }))
+            .collect();
         Ok(Self {
             path,
-            meta: CheckpointMeta {
-                format_version,
-                step,
-                config,
-            },
+            meta: parsed.meta,
             tensors,
-            blobs,
-            param_ids,
+            blobs: parsed.blobs,
+            param_ids: parsed.param_ids,
         })
     }
 
     /// A byte blob written by [`CheckpointWriter::add_bytes`].
     pub fn bytes(&self, name: &str) -> Option<&[u8]> {
         self.blobs.get(name).map(Vec::as_slice)
+    }
+
+    /// The names of the byte blobs ([`bytes`](Self::bytes)), sorted.
+    pub fn blob_names(&self) -> impl Iterator<Item = &str> {
+        self.blobs.keys().map(String::as_str)
     }
 
     /// Restore `optimizer`'s moment state from blob `name` ([`CheckpointWriter::add_optimizer`]). The

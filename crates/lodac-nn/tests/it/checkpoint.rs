@@ -298,3 +298,104 @@ fn no_truncation_or_corrupted_byte_panics_the_reader() {
         }
     }
 }
+
+/// Writes the seed corpus of the `checkpoint` fuzz target (`fuzz/fuzz_targets/checkpoint.rs`) into
+/// the folder `LODAC_FUZZ_SEEDS` names: checkpoints of the module that target loads (an MLP 3 -> 4 ->
+/// 2 under `m`, with an Adam state under `optim.m` after one update, a `state` blob and a scalar),
+/// one with metadata only, and truncated and corrupted copies. Run by hand:
+/// `LODAC_FUZZ_SEEDS=fuzz/corpus/checkpoint cargo test --release -p lodac-nn --test it -- --ignored
+/// checkpoint_fuzz_seeds`.
+#[test]
+#[ignore = "writes the fuzz corpus's seeds; run by hand"]
+fn checkpoint_fuzz_seeds() {
+    let Some(dir) = std::env::var_os("LODAC_FUZZ_SEEDS").map(PathBuf::from) else {
+        panic!("set LODAC_FUZZ_SEEDS to the folder to write the seeds to");
+    };
+    std::fs::create_dir_all(&dir).expect("create the seed folder");
+    let _rng = rng_lock();
+    let device = default_device();
+    seed(&device, 3);
+    let mlp = MlpConfig::new(3, [4], 2).init(&device);
+    let mut opt = lodac_nn::AdamConfig::new(1e-2).init();
+    let x = Tensor::<2>::from_floats([[0.1, -0.2, 0.3]], &device);
+    let loss = mlp.clone().forward(x).square().mean();
+    let mlp = opt.step(mlp, loss).0;
+    let log_alpha = Tensor::<1>::from_floats([-0.5], &device);
+
+    let mut full = CheckpointWriter::new(12, json!({"kind": "fuzz", "hidden": [4]}));
+    full.add_module("m", &mlp)
+        .add_optimizer("optim.m", &opt)
+        .add_tensor("log_alpha", &log_alpha)
+        .add_bytes("state", br#"{"iteration":1,"synthetic_len":4}"#.to_vec());
+    let full = full.to_bytes().expect("serialise");
+    let mut module_only = CheckpointWriter::new(0, json!({}));
+    module_only.add_module("m", &mlp);
+    let module_only = module_only.to_bytes().expect("serialise");
+    let empty = CheckpointWriter::new(0, json!(null))
+        .to_bytes()
+        .expect("serialise");
+    let header = 8 + u64::from_le_bytes(full[..8].try_into().expect("8 bytes")) as usize;
+    let mut seeds = vec![
+        ("full", full.clone()),
+        ("module-only", module_only),
+        ("metadata-only", empty),
+        ("cut-in-header", full[..header / 2].to_vec()),
+        ("cut-after-header", full[..header].to_vec()),
+        ("cut-in-data", full[..full.len() - 7].to_vec()),
+    ];
+    for (name, at, value) in [("flip-length", 0, 0x7F), ("flip-header", header / 3, b'9')] {
+        let mut bytes = full.clone();
+        bytes[at] = value;
+        seeds.push((name, bytes));
+    }
+    let mut corrupt_optimizer = full.clone();
+    let end = corrupt_optimizer.len();
+    corrupt_optimizer[header..end].fill(0xFF);
+    seeds.push(("corrupt-data", corrupt_optimizer));
+    for (name, bytes) in seeds {
+        std::fs::write(dir.join(format!("{name}.safetensors")), bytes).expect("write a seed");
+    }
+}
+
+/// A safetensors file of one tensor `w` with this dtype and shape and no data, and lodac's metadata.
+fn header_only(dtype: &str, shape: &str) -> Vec<u8> {
+    let header = format!(
+        r#"{{"__metadata__":{{"format_version":"1","step":"0","config":"null"}},"w":{{"dtype":"{dtype}","shape":{shape},"data_offsets":[0,0]}}}}"#
+    );
+    let mut bytes = (header.len() as u64).to_le_bytes().to_vec();
+    bytes.extend_from_slice(header.as_bytes());
+    bytes
+}
+
+/// safetensors accepts a shape with a zero in it whatever its other dimensions are (its element
+/// count is 0), so `[0, 2^40, 2^40]` passed and reached the backend, whose strides overflow on it.
+/// Found by review while the `checkpoint` fuzz target was written: a shape whose nonzero dimensions
+/// multiply past 2^64 is an error naming the file and the tensor; an empty tensor of sane dimensions
+/// still loads.
+#[test]
+fn a_zero_size_tensor_whose_dimensions_multiply_past_2_64_is_an_error() {
+    let huge = CheckpointReader::from_bytes(
+        "huge.safetensors".into(),
+        &header_only("F32", "[0,1099511627776,1099511627776]"),
+    )
+    .expect_err("a shape past 2^64");
+    assert!(
+        matches!(huge, CheckpointError::Corrupt { .. })
+            && huge.to_string().contains("huge.safetensors")
+            && huge.to_string().contains("`w`"),
+        "{huge}"
+    );
+    let blob = CheckpointReader::from_bytes(
+        "huge.safetensors".into(),
+        &header_only("U8", "[0,18446744073709551615,2]"),
+    )
+    .expect_err("a blob shape past 2^64");
+    assert!(blob.to_string().contains("past 2^64"), "{blob}");
+    let empty = CheckpointReader::from_bytes(
+        "empty.safetensors".into(),
+        &header_only("F32", "[0,1099511627776]"),
+    )
+    .expect("an empty tensor");
+    assert_eq!(empty.tensors()["w"].shape, [0, 1 << 40]);
+    assert!(empty.tensors()["w"].data.is_empty());
+}
