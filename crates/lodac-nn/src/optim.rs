@@ -143,13 +143,26 @@ impl Adam {
     }
 
     /// Replace the moment state with one written by [`state_bytes`](Self::state_bytes).
+    ///
+    /// # Errors
+    /// If the bytes are not such a state. burn 0.22.1's loader panics on some corrupt states (a
+    /// state tensor without a parameter id, `module_optimizer.rs:277`; a state of the wrong shape, a
+    /// tensor operation error) instead of returning its error; that panic is caught here and returned as an error, and the state is left as it was
+    /// (the default panic hook still prints burn's message to stderr).
     pub fn load_state(&mut self, bytes: &[u8]) -> Result<(), String> {
         let bytes = burn::tensor::Bytes::from_bytes_vec(bytes.to_vec());
-        self.inner = self
-            .inner
-            .clone()
-            .from_bytes(bytes)
-            .map_err(|e| format!("reading Adam state: {e:?}"))?;
+        let inner = self.inner.clone();
+        let loaded =
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| inner.from_bytes(bytes)))
+                .map_err(|panic| {
+                    let why = panic
+                        .downcast_ref::<&str>()
+                        .map(|s| s.to_string())
+                        .or_else(|| panic.downcast_ref::<String>().cloned())
+                        .unwrap_or_else(|| "no message".to_string());
+                    format!("reading Adam state: corrupt state (burn's loader panicked: {why})")
+                })?;
+        self.inner = loaded.map_err(|e| format!("reading Adam state: {e:?}"))?;
         Ok(())
     }
 

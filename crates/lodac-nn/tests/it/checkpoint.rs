@@ -399,3 +399,63 @@ fn a_zero_size_tensor_whose_dimensions_multiply_past_2_64_is_an_error() {
     assert_eq!(empty.tensors()["w"].shape, [0, 1 << 40]);
     assert!(empty.tensors()["w"].data.is_empty());
 }
+
+/// The `checkpoint` fuzz target runs without burn (building it under the sanitizer takes over an
+/// hour here), so the one reader of checkpoint bytes it cannot reach, burn's parser of an Adam state
+/// blob, is exercised here: every truncation of a real state, and every byte of it set to 0xFF and
+/// to 0, restored with `load_optimizer`: never a panic, and an error names the file and the blob.
+/// Before `Adam::load_state` caught them, 68 of the corrupted bytes panicked inside burn 0.22.1 (64
+/// a state tensor without a parameter id, `module_optimizer.rs:277`; 4 a tensor operation error on
+/// a state of the wrong shape, `burn-tensor` `base.rs:2347`).
+#[test]
+fn no_truncated_or_corrupted_optimizer_state_panics_the_loader() {
+    let _rng = rng_lock();
+    let device = default_device();
+    seed(&device, 4);
+    let mlp = MlpConfig::new(3, [4], 2).init(&device);
+    let adam = lodac_nn::AdamConfig::new(1e-2);
+    let mut opt = adam.init();
+    let x = Tensor::<2>::from_floats([[0.1, -0.2, 0.3]], &device);
+    let loss = mlp.clone().forward(x).square().mean();
+    let mlp = opt.step(mlp, loss).0;
+    let state = opt.state_bytes().expect("state");
+    let restore = |bytes: Vec<u8>| {
+        let mut w = CheckpointWriter::new(1, json!({}));
+        w.add_module("m", &mlp).add_bytes("optim.m", bytes);
+        let file = w.to_bytes().expect("serialise");
+        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            let r = CheckpointReader::from_bytes("optim.safetensors".into(), &file)
+                .expect("a valid file");
+            r.load_optimizer("optim.m", adam.init()).map(|_| ())
+        }))
+    };
+    assert!(matches!(restore(state.clone()), Ok(Ok(()))));
+    let names_it = |e: CheckpointError| {
+        let text = e.to_string();
+        assert!(
+            text.contains("optim.safetensors") && text.contains("optim.m"),
+            "{text}"
+        );
+    };
+    for len in 0..state.len() {
+        match restore(state[..len].to_vec()) {
+            Ok(Err(e)) => names_it(e),
+            Ok(Ok(())) => {}
+            Err(_) => panic!(
+                "an Adam state truncated to {len} of {} bytes panicked",
+                state.len()
+            ),
+        }
+    }
+    for at in 0..state.len() {
+        for value in [0xFF, 0] {
+            let mut corrupt = state.clone();
+            corrupt[at] = value;
+            match restore(corrupt) {
+                Ok(Err(e)) => names_it(e),
+                Ok(Ok(())) => {}
+                Err(_) => panic!("Adam state byte {at} set to {value:#x} panicked the loader"),
+            }
+        }
+    }
+}
