@@ -17,7 +17,7 @@
 //!
 //! Rows are independent, so they run in parallel (rayon); `dgamma` and `dbeta` add fixed blocks of
 //! rows in order, so results do not depend on the number of threads. Values and gradients equal the
-//! composed burn ops to about 1e-6 (`tests/it/twin_norm.rs`), not bit for bit (other summation
+//! composed burn ops within 1e-5 relative (2e-5 for the gradients; `tests/it/twin_norm.rs`), not bit for bit (other summation
 //! order). Implemented on burn's CPU backend; [`twin_norm_act`] falls back to the composed ops on any
 //! other backend.
 
@@ -134,8 +134,7 @@ pub fn forward_values(
         .zip(x.par_chunks(BLOCK * d))
         .enumerate()
         .for_each(|(block, (y, x))| {
-            // A block never straddles the two critics when rows is a multiple of BLOCK; in
-            // general find each row's critic from its global index.
+            // A block may straddle the two critics: each row's critic comes from its global index.
             for (i, (y, x)) in y.chunks_mut(d).zip(x.chunks(d)).enumerate() {
                 let k = (block * BLOCK + i) / rows;
                 let (g, b) = (&gamma[k * d..][..d], &beta[k * d..][..d]);
