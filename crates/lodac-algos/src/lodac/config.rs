@@ -37,6 +37,22 @@ pub enum CqlPushUp {
     Real,
 }
 
+/// What the quantile target adds to the next state's return quantiles (the critic's backup).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Backup {
+    /// CODAC's soft target `min_k Z'_k(z', a') - beta log pi(a'|z')` (ANCHORS.md 3.4): the critic
+    /// learns the distribution of the return **plus the policy's future entropy bonus**, and the
+    /// per-sample `log pi` noise widens that distribution.
+    #[default]
+    Soft,
+    /// The paper's `delta = r + gamma Q(eta', z', a') - Q(eta, z, a)` (section 2, eq. 8): no entropy
+    /// term, so the quantiles are those of the return alone and the CVaR the actor maximises is the
+    /// reward's risk. CQL's and COMBO's default (`backup_entropy = False`, `soft_q_backup = False`,
+    /// ANCHORS.md 5). The actor keeps its `beta log pi` regulariser either way.
+    Plain,
+}
+
 /// LODAC's actor-critic in latent space. The critic predicts quantiles of the **return** (see the
 /// module docs of [`crate::lodac`]). Naming of the two CQL constants: the paper's App. C writes the
 /// Lagrange objective as `alpha' * (omega * gap - zeta)`, so its `omega` is the **scale** and its
@@ -100,6 +116,13 @@ pub struct LodacConfig {
     /// whatever the action dimension (ANCHORS.md section 7.3), which lodac does not copy.
     #[schemars(range(min = -1000.0, max = 1000.0))]
     pub target_entropy: Option<f64>,
+    /// The critic's backup: `soft` (CODAC's, with `-beta log pi(a'|z')`; the default) or `plain` (the
+    /// paper's `delta`, no entropy term).
+    ///
+    /// Left out of the stored `config.toml` at its default, so that runs made before the key keep
+    /// their stage addresses.
+    #[serde(skip_serializing_if = "lodac_core::config::is_default")]
+    pub backup: Backup,
     /// The risk measure the actor maximises on the return quantiles (paper: `CVaR_0.7`).
     pub risk: RiskMeasure,
     /// Upper clamp of the distortion weights `w(tau)` (CODAC clamps at 5; none by default, which is
@@ -172,6 +195,7 @@ impl Default for LodacConfig {
             autotune_alpha: true,
             initial_alpha: 1.0,
             target_entropy: None,
+            backup: Backup::Soft,
             risk: RiskMeasure::Cvar { alpha: 0.7 },
             risk_weight_clamp: None,
             cql_uniform_actions: 10,

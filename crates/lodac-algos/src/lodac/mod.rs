@@ -20,7 +20,8 @@
 //! 1. Concatenate the `B_latent` and `B_synthetic` batches (128 + 128).
 //! 2. Critic ([`update_critic`]): fractions `(tau_hat, p)` and `(tau_hat', p')` per row
 //!    ([`quantile_fractions`]); `a' ~ pi(.|z')`; target
-//!    `y_j = r + gamma (1 - d) (min_k Z'_k(z', a'; tau_hat'_j) - beta log pi(a'|z'))` ([`td_target`]);
+//!    `y_j = r + gamma (1 - d) (min_k Z'_k(z', a'; tau_hat'_j) - beta log pi(a'|z'))` ([`td_target`];
+//!    without the `beta log pi` term under [`Backup::Plain`], the paper's `delta`);
 //!    quantile Huber loss of eq. 4 ([`quantile_huber_loss`]); CQL gap at one fraction column over
 //!    uniform, `pi(z)` and `pi(z')` actions ([`cql_gap`]); penalty `alpha' (omega gap - zeta)`
 //!    ([`cql_penalty`]); Lagrange step of `alpha'` ([`lagrange_loss`]).
@@ -43,7 +44,7 @@ pub mod learner;
 pub mod loss;
 pub mod update;
 
-pub use config::{CqlPushUp, FractionKind, LodacConfig};
+pub use config::{Backup, CqlPushUp, FractionKind, LodacConfig};
 pub use fractions::{Fractions, quantile_fractions, random_partition};
 pub use learner::{Lodac, LodacLearner};
 pub use loss::{

@@ -10,7 +10,7 @@ use lodac_nn::{
 use rand::RngExt;
 use rand::rngs::ChaCha8Rng;
 
-use super::config::{CqlPushUp, LodacConfig};
+use super::config::{Backup, CqlPushUp, LodacConfig};
 use super::fractions::quantile_fractions;
 use super::loss::{
     LN_HALF, actor_objective, cql_gap, cql_penalty, lagrange_loss, quantile_huber_loss,
@@ -157,7 +157,11 @@ pub fn update_critic(
     let (tau_hat, _) = fr.to_tensors(&device);
     let (tau_next, p_next) = fr_next.to_tensors(&device);
 
-    let beta = nets.temperature.alpha();
+    // The temperature in the target: the learned one (soft backup) or none (the paper's delta).
+    let beta = match config.backup {
+        Backup::Soft => nets.temperature.alpha(),
+        Backup::Plain => Tensor::<1>::zeros([1], &device),
+    };
     let noise = normal_tensor(rng, b, a_dim, &device);
     let (next_a, next_logp) = nets.actor.sample(batch.next_obs.clone(), noise);
     let next_q = nets

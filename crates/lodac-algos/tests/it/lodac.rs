@@ -7,8 +7,8 @@ use crate::common;
 use std::path::PathBuf;
 
 use lodac_algos::lodac::{
-    CqlPushUp, FractionKind, Fractions, LodacConfig, LodacLearner, actor_objective, cql_gap,
-    lagrange_loss, quantile_fractions, risk_weights,
+    Backup, CqlPushUp, FractionKind, Fractions, LodacConfig, LodacLearner, actor_objective,
+    cql_gap, lagrange_loss, quantile_fractions, risk_weights,
 };
 use lodac_algos::{LatentAgent, Metric, ReplayBuffer};
 use lodac_core::SeedTree;
@@ -186,6 +186,52 @@ fn cvar_actor_picks_the_safe_action_and_the_neutral_actor_the_risky_one() {
             );
         }
     }
+}
+
+/// A self-loop at each state (`z' = z`, never terminal) with reward 1 and a random action.
+fn self_loop_buffer(n: usize) -> ReplayBuffer {
+    let mut rng = SeedTree::new(5).child("data").rng();
+    let mut b = ReplayBuffer::new(2, 1, n);
+    for i in 0..n {
+        let z = STATES[i % 2];
+        b.push(&z, &[rng.random::<f32>() * 2.0 - 1.0], 1.0, &z, false);
+    }
+    b
+}
+
+#[test]
+fn plain_backup_learns_the_return_alone_and_soft_adds_the_entropy_bonus() {
+    // Reward 1 forever, gamma 0.5: every return quantile is 1 / (1 - 0.5) = 2 (the paper's delta).
+    // The soft target adds -beta log pi(a'|z') per step; with beta = 1 fixed the actor spreads out
+    // (log pi < 0 on [-1, 1]), so the soft values sit above 2.
+    let buffer = self_loop_buffer(1024);
+    let mean_q = |backup: Backup| -> f32 {
+        let config = LodacConfig {
+            backup,
+            gamma: 0.5,
+            tau: 0.05, // a target that keeps up within the 600 updates
+            kappa: 0.05,
+            autotune_alpha: false,
+            initial_alpha: 1.0,
+            ..debug_config()
+        };
+        let mut agent = learner(&config, 5);
+        train(&mut agent, &buffer, 600, 5);
+        let taus: Vec<f32> = (0..8).map(|i| (i as f32 + 0.5) / 8.0).collect();
+        let actions = [-0.5f32, 0.0, 0.5, -0.5, 0.0, 0.5];
+        let q = agent.quantiles(&states_flat(), 2, &actions, &taus);
+        q.iter().sum::<f32>() / q.len() as f32
+    };
+    let (plain, soft) = (mean_q(Backup::Plain), mean_q(Backup::Soft));
+    eprintln!("self-loop, reward 1, gamma 0.5: mean Z plain {plain}, soft {soft}");
+    assert!(
+        (plain - 2.0).abs() < 0.1,
+        "plain backup: mean Z {plain}, expected 2"
+    );
+    assert!(
+        soft > plain + 0.5,
+        "soft backup: mean Z {soft} not above the plain {plain} by the entropy bonus"
+    );
 }
 
 #[test]
