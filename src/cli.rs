@@ -62,6 +62,9 @@ pub enum Command {
     /// List, describe and render the environments.
     #[command(subcommand)]
     Env(crate::cmd::env::EnvCommand),
+    /// Time one training step (world model, an agent update, SAC) at a configuration's shapes on
+    /// random data; `cargo xtask bench` runs it beside the PyTorch peers (`bench/peer/steps.py`).
+    Bench(crate::cmd::bench::BenchArgs),
 }
 
 /// `lodac config ...`

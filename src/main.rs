@@ -18,6 +18,7 @@ fn main() -> std::process::ExitCode {
     lodac_log::progress::set_quiet(cli.quiet);
     let result = match cli.command {
         Command::Agent(command) => cmd::agent::run(command),
+        Command::Bench(args) => cmd::bench::run(&args),
         Command::Behaviour(command) => cmd::behaviour::run(command),
         Command::Config(command) => cmd::config::run(command),
         Command::Env(command) => cmd::env::run(command),

@@ -2,6 +2,7 @@
 
 pub mod agent;
 pub mod behaviour;
+pub mod bench;
 pub mod config;
 pub mod dataset;
 pub mod env;

@@ -334,3 +334,51 @@ fn a_closed_stdout_ends_the_command_quietly_with_status_141() {
     assert!(!err.contains("panicked"), "{err}");
     assert!(err.is_empty(), "a broken pipe printed: {err}");
 }
+
+#[test]
+fn bench_times_each_step_and_writes_the_shapes_the_peer_reads() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    for step in [
+        "world-model",
+        "lodac-neutral",
+        "lompo",
+        "combo",
+        "lodac-o",
+        "sac",
+    ] {
+        // The SPEC: the configuration section the step trains with and its sizes.
+        let spec = dir.path().join(format!("{step}.json"));
+        let spec_arg = spec.to_str().expect("utf-8 path");
+        ok(lodac(&[
+            "bench", "--step", step, "--preset", "debug", "--spec", spec_arg,
+        ]));
+        let v: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(&spec).expect("spec written")).expect("json");
+        assert_eq!(v["step"], step, "{v}");
+        assert_eq!(v["preset"], "debug", "{v}");
+        assert_eq!(v["action_dim"], 6, "walker_walk's actions: {v}");
+        assert!(v["config"].is_object(), "{v}");
+        match step {
+            "world-model" => assert_eq!(v["config"]["deter"], 16, "{v}"),
+            "sac" => assert_eq!(v["obs_dim"], 24, "walker_walk's state: {v}"),
+            // The debug world model's 16 deterministic + 8 stochastic features.
+            _ => assert_eq!(v["feat_dim"], 24, "{v}"),
+        }
+        if step == "lodac-neutral" {
+            assert_eq!(v["config"]["risk"]["kind"], "neutral", "{v}");
+        }
+    }
+    // One timed step: the last stdout line is the JSON `cargo xtask bench` parses.
+    let out = ok(lodac(&[
+        "bench", "--step", "lodac", "--preset", "debug", "--reps", "2", "--warmup", "0", "-q",
+    ]));
+    let text = stdout(&out);
+    let last = text.lines().last().expect("a line");
+    let v: serde_json::Value = serde_json::from_str(last).expect("json line");
+    assert_eq!(v["ms"].as_array().map(Vec::len), Some(2), "{v}");
+    assert!(v["median_ms"].as_f64().is_some_and(|m| m > 0.0), "{v}");
+    common::fails_with(
+        &["bench", "--step", "ppo", "--preset", "debug"],
+        &["unknown step `ppo`", "world-model", "lodac-o"],
+    );
+}
