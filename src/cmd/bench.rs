@@ -58,8 +58,8 @@ pub const STEPS: [&str; 7] = [
 enum Step {
     WorldModel {
         learner: Box<WorldModelLearner>,
-        batch: WmBatch,
-        rng: ChaCha8Rng,
+        batch: Box<WmBatch>,
+        rng: Box<ChaCha8Rng>,
     },
     Agent {
         agent: Box<dyn lodac_algos::LatentAgent>,
@@ -81,7 +81,7 @@ impl Step {
                 batch,
                 rng,
             } => {
-                learner.train_step(batch, rng)?;
+                learner.train_step(batch, rng.as_mut())?;
             }
             Step::Agent {
                 agent,
@@ -154,8 +154,8 @@ fn build(
             let spec = json!({"step": step, "action_dim": act, "config": section("world_model")?});
             let step = Step::WorldModel {
                 learner: Box::new(learner),
-                batch,
-                rng: seeds.child("bench-noise").rng(),
+                batch: Box::new(batch),
+                rng: Box::new(seeds.child("bench-noise").rng()),
             };
             Ok((spec, step))
         }
