@@ -7,6 +7,7 @@ use lodac_core::SeedTree;
 use lodac_envs::{Env, EnvConfig, EnvError};
 use lodac_nn::{Device, Module, Tensor, TensorData, WorldModel, images_to_tensor, standard_normal};
 use rand::rngs::ChaCha8Rng;
+use rayon::prelude::*;
 
 /// The posterior filter over `N` parallel episodes.
 pub struct LatentFilter {
@@ -144,23 +145,33 @@ pub fn evaluate_policy(
         let feat = filter.observe(&images, &actions, &first, noise, (spec.height, spec.width));
         actions = policy(&feat, n);
         first.fill(false);
-        for i in 0..n {
-            if !running[i] {
-                continue;
-            }
-            let step = envs[i].step(&actions[i * a..(i + 1) * a])?;
-            let ep = &mut episodes[i];
-            ep.ret += f64::from(step.reward);
-            ep.ret_clean += f64::from(step.info.reward_clean);
-            ep.length += 1;
-            ep.rewards_clean.push(step.info.reward_clean);
-            ep.penalties += step.info.penalties;
-            ep.risk_steps += step.info.risk_steps;
-            ep.physics.push(envs[i].physics_state());
-            let len = spec.image_len();
-            images[i * len..(i + 1) * len].copy_from_slice(&step.obs.image);
-            running[i] = !step.done();
-        }
+        // The environments step (physics and rendering, about a third of an evaluation) on every core;
+        // each touches only its own episode and image, so the result does not depend on the threads.
+        let len = spec.image_len();
+        envs.par_iter_mut()
+            .zip(episodes.par_iter_mut())
+            .zip(images.par_chunks_mut(len))
+            .zip(running.par_iter_mut())
+            .zip(actions.par_chunks(a))
+            .map(|((((env, ep), image), running), action)| {
+                if !*running {
+                    return Ok(());
+                }
+                let step = env.step(action)?;
+                ep.ret += f64::from(step.reward);
+                ep.ret_clean += f64::from(step.info.reward_clean);
+                ep.length += 1;
+                ep.rewards_clean.push(step.info.reward_clean);
+                ep.penalties += step.info.penalties;
+                ep.risk_steps += step.info.risk_steps;
+                ep.physics.push(env.physics_state());
+                image.copy_from_slice(&step.obs.image);
+                *running = !step.done();
+                Ok(())
+            })
+            .collect::<Vec<Result<(), EnvError>>>()
+            .into_iter()
+            .collect::<Result<(), EnvError>>()?;
     }
     Ok(episodes)
 }
