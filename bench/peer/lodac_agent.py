@@ -1,157 +1,217 @@
 #!/usr/bin/env python3
-"""PyTorch peer of lodac's LODAC agent update (crates/lodac-algos/benches/lodac.rs).
+"""PyTorch peer of one LODAC update, ``LatentAgent::update`` of ``LodacLearner`` (steps ``lodac`` and
+``lodac-neutral`` of ``steps.py``).
 
-The same update as `LodacLearner::update` (crates/lodac-algos/src/lodac/update.rs), written the way
-CODAC writes it (JasonMa2016/CODAC distributional/codac.py, networks.py; ANCHORS.md section 3): two
-QuantileMlp critics (base Linear(F+A -> H) + LN + ReLU, cos(pi i tau) embedding Linear(64 -> H) + LN +
-Sigmoid, product, Linear(H -> H) + LN + ReLU, Linear(H -> 1)), a tanh-Gaussian actor, random-partition
-fractions (N = N' = 32), target at a' ~ pi(z'), quantile Huber loss over N x N' pairs, CQL over
-10 uniform + 10 pi(z) + 10 pi(z') actions at one fraction column, Lagrange step, actor step on the
-CVaR_0.7 weights, temperature step, Polyak update. Adam everywhere, CPU, 2 threads.
+The same update as ``crates/lodac-algos/src/lodac/{learner,update,loss}.rs``, written the way CODAC
+writes it (JasonMa2016/CODAC ``distributional/codac.py``, ``dsac.py``; ANCHORS.md section 3), all shapes
+from the ``[lodac]`` section:
 
-    .venv-torch/bin/python bench/peer/lodac_agent.py [debug paper]
+1. concatenate the ``batch_real`` + ``batch_synthetic`` host rows and make tensors;
+2. critic: fractions (tau_hat, p) [B, N] and (tau_hat', p') [B, N'] (random partition or uniform);
+   a' ~ pi(z') (the current policy), target y = r + gamma (1 - d) (min_k Z'_k(z', a'; tau_hat') -
+   beta log pi(a'|z')) (no beta term under ``backup = "plain"``); quantile Huber loss over N x N' pairs;
+   CQL at one fraction column m over ``cql_uniform_actions`` + ``cql_policy_actions`` pi(z) +
+   ``cql_next_policy_actions`` pi(z') actions, push-up over the batch or the real rows
+   (``cql_push_up``), penalty alpha' (w gap - zeta), Lagrange step of log alpha' (``cql_lagrange``);
+   critic Adam step with the global gradient norm;
+3. actor: fresh fractions, risk weights w(tau_hat) p (CVaR_alpha: 1{tau < 1 - alpha} / (1 - alpha);
+   neutral: 1), reparameterised a~ ~ pi(z), loss mean(beta log pi - min_k sum_i w p Z_k); the critic is
+   only read (gradients to the actions, none to its weights, as lodac's ``no_grad`` copy);
+4. temperature step to -|A| (``autotune_alpha``); 5. Polyak update of the target critics;
+6. every logged scalar read back with ``.item()`` (13, as lodac's metrics).
+
+Standalone, with the shapes of ``crates/lodac-algos/benches/lodac.rs``:
+
+    .venv-torch/bin/python bench/peer/lodac_agent.py [debug cpu paper]
 """
 
 import math
+import statistics
 import sys
-import time
 
 import torch
-import torch.nn as nn
-import torch.nn.functional as F
 
-# (F, |A|, critic hidden, actor hidden, batch) as in benches/lodac.rs
-PRESETS = {
-    "debug": (24, 2, 32, 32, 64),
-    "paper": (320, 6, 256, 256, 256),
-}
-N = 32
-EMBED = 64
-CQL_M = 10
+import common
+from common import Cfg, SpecError
+
+LN_HALF = -math.log(2.0)
 
 
-class QuantileMlp(nn.Module):
-    def __init__(self, inp, hidden):
-        super().__init__()
-        self.base = nn.Sequential(nn.Linear(inp, hidden), nn.LayerNorm(hidden), nn.ReLU())
-        self.tau = nn.Sequential(nn.Linear(EMBED, hidden), nn.LayerNorm(hidden), nn.Sigmoid())
-        self.merge = nn.Sequential(nn.Linear(hidden, hidden), nn.LayerNorm(hidden), nn.ReLU())
-        self.last = nn.Linear(hidden, 1)
-        self.register_buffer("i", math.pi * torch.arange(1, EMBED + 1, dtype=torch.float32))
+def make_step(spec):
+    """Build networks, optimizers and the two host batches from a SPEC; -> the update as a closure."""
+    c = Cfg(spec, "lodac")
+    f, a_dim = common.spec_int(spec, "feat_dim"), common.spec_int(spec, "action_dim")
+    risk = common.check_risk(c["risk"], "lodac")
+    if spec.get("step") == "lodac-neutral" and risk["kind"] != "neutral":
+        print(f"lodac-neutral: the SPEC's risk is {risk}; using neutral", file=sys.stderr)
+        risk = {"kind": "neutral"}
+    backup = c.get("backup", "soft")
+    push_up = c.get("cql_push_up", "batch")
+    if backup not in ("soft", "plain"):
+        raise SpecError(f"lodac.backup = {backup!r}: expected 'soft' or 'plain'")
+    if push_up not in ("batch", "real"):
+        raise SpecError(f"lodac.cql_push_up = {push_up!r}: expected 'batch' or 'real'")
+    kind = c.get("fractions", "random_partition")
+    n, n2 = c["num_quantiles"], c["num_target_quantiles"]
+    kappa, gamma, tau = c["kappa"], c["gamma"], c["tau"]
+    b_real, b_syn = c["batch_real"], c["batch_synthetic"]
+    cql_counts = (c["cql_uniform_actions"], c["cql_policy_actions"], c["cql_next_policy_actions"])
+    cql_w, cql_thr = c["cql_weight"], c["cql_threshold"]
+    cql_on = cql_w > 0 and sum(cql_counts) > 0
+    lagrange, cql_max = c["cql_lagrange"], c["cql_alpha_max"]
+    autotune = c["autotune_alpha"]
+    target_entropy = c.get("target_entropy", -float(a_dim))
+    clamp = c.get("risk_weight_clamp")
 
-    def forward(self, z, a, tau):
-        """z [B, F], a [B, M, A], tau [B, N] -> [B, M, N]."""
-        b, m, _ = a.shape
-        x = torch.cat([z.unsqueeze(1).expand(b, m, z.shape[1]), a], -1)
-        h = self.base(x)  # [B, M, H]
-        phi = self.tau(torch.cos(tau.unsqueeze(-1) * self.i))  # [B, N, H]
-        h = h.unsqueeze(2) * phi.unsqueeze(1)  # [B, M, N, H]
-        return self.last(self.merge(h)).squeeze(-1)
+    actor = common.TanhGaussianActor(f, c["actor_hidden"], a_dim, c["log_std_min"], c["log_std_max"])
+    critic = common.iqn_critic(spec, f, a_dim, c["critic_hidden"], c["critic_layers"], c["embedding"])
+    target = common.target_network(critic)
+    log_alpha = torch.tensor([math.log(c["initial_alpha"])], requires_grad=True)
+    log_alpha_prime = torch.tensor([math.log(max(c["cql_alpha"], 1e-300))], requires_grad=True)
+    opt_actor = torch.optim.Adam(actor.parameters(), lr=c["actor_lr"])
+    opt_critic = torch.optim.Adam(critic.parameters(), lr=c["critic_lr"])
+    opt_alpha = torch.optim.Adam([log_alpha], lr=c["alpha_lr"])
+    opt_cql = torch.optim.Adam([log_alpha_prime], lr=c["cql_alpha_lr"])
+    actor_params = list(actor.parameters())
+    real = common.host_batch(b_real, f, a_dim, 1)
+    synthetic = common.host_batch(b_syn, f, a_dim, 2)
+    print(f"lodac: F={f} |A|={a_dim} critic {c['critic_hidden']}x{c['critic_layers']} E={c['embedding']} "
+          f"actor {c['actor_hidden']} N={n} N'={n2} batch {b_real}+{b_syn} CQL {cql_counts} risk {risk} "
+          f"backup {backup} push-up {push_up}; params actor {common.num_params(actor)} critic "
+          f"{common.num_params(critic)}", file=sys.stderr)
 
+    def policy_actions(obs, m):
+        """m samples per row of obs, detached: ([B, m, A], [B, m])."""
+        b = obs.shape[0]
+        rep = obs.unsqueeze(1).expand(b, m, f).reshape(b * m, f)
+        act, logp = actor.sample(rep)
+        return act.view(b, m, a_dim), logp.view(b, m)
 
-class Actor(nn.Module):
-    def __init__(self, f, a, hidden):
-        super().__init__()
-        self.net = nn.Sequential(nn.Linear(f, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
-                                 nn.Linear(hidden, 2 * a))
-        self.a = a
+    def update_critic(batch):
+        b = len(batch)
+        tau_hat, _ = common.fractions(kind, b, n)
+        tau_next, p_next = common.fractions(kind, b, n2)
+        with torch.no_grad():
+            next_a, next_logp = actor.sample(batch.next_obs)
+            next_q = target(batch.next_obs, next_a.view(b, 1, a_dim), tau_next).view(2, b, n2)
+            soft = next_q.min(0).values
+            if backup == "soft":
+                soft = soft - log_alpha.exp() * next_logp
+            y = batch.rewards + batch.not_done * gamma * soft
+        q = critic(batch.obs, batch.actions.view(b, 1, a_dim), tau_hat).view(2, b, n)
+        qr = common.quantile_huber(q, y, tau_hat, p_next, kappa)
+        loss = qr.sum()
+        alpha_prime = log_alpha_prime.detach().exp().clamp(max=cql_max)
+        gap_value = penalty_value = 0.0
+        if cql_on:
+            m = int(torch.randint(0, n, ()).item())
+            mu, mp, mn = cql_counts
+            actions, log_density = [], []
+            if mu > 0:
+                actions.append(torch.rand(b, mu, a_dim) * 2 - 1)
+                log_density.append(torch.full((b, mu), LN_HALF * a_dim))
+            with torch.no_grad():
+                for obs, count in ((batch.obs, mp), (batch.next_obs, mn)):
+                    if count > 0:
+                        act, logp = policy_actions(obs, count)
+                        actions.append(act)
+                        log_density.append(logp)
+            actions, log_density = torch.cat(actions, 1), torch.cat(log_density, 1)
+            q_cql = critic(batch.obs, actions, tau_hat[:, m:m + 1]).view(2, b, -1)
+            q_up = q if push_up == "batch" else q[:, :b_real]
+            gap = torch.logsumexp(q_cql - log_density, 2).mean(1) - q_up.reshape(2, -1).mean(1)
+            penalty = (cql_w * gap - cql_thr) * alpha_prime
+            loss = loss + penalty.sum()
+            gap_value = gap.detach().mean().item()
+            penalty_value = penalty.detach().mean().item()
+            if lagrange:
+                l_loss = -(log_alpha_prime.exp().clamp(0, cql_max) * (cql_w * gap.detach() - cql_thr).mean())
+                opt_cql.zero_grad()
+                l_loss.backward()
+                opt_cql.step()
+        qd = q.detach()
+        metrics = {
+            "critic_loss": qr.detach().mean().item(),
+            "cql_gap": gap_value,
+            "cql_penalty": penalty_value,
+            "cql_alpha": alpha_prime.item(),
+            "q_mean": qd.mean().item(),
+            "q_spread": (qd.max(2).values - qd.min(2).values).mean().item(),
+        }
+        opt_critic.zero_grad()
+        loss.backward()
+        metrics["critic_grad_norm"] = common.grad_norm(critic.parameters()).item()
+        opt_critic.step()
+        return metrics
 
-    def sample(self, z):
-        mean, log_std = self.net(z).split(self.a, -1)
-        log_std = log_std.clamp(-20, 2)
-        eps = torch.randn_like(mean)
-        u = mean + log_std.exp() * eps
-        logp = (-0.5 * eps ** 2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
-        logp = logp - (2 * (math.log(2) - u - F.softplus(-2 * u))).sum(-1)
-        return torch.tanh(u), logp
-
-
-def fractions(b):
-    p = torch.rand(b, N) + 0.1
-    p = p / p.sum(-1, keepdim=True)
-    tau = p.cumsum(-1)
-    prev = torch.cat([torch.zeros(b, 1), tau[:, :-1]], -1)
-    return (prev + tau) / 2, p
-
-
-def qr_loss(pred, target, tau, w):
-    d = target.unsqueeze(-2) - pred.unsqueeze(-1)  # [B, N, N']
-    huber = F.smooth_l1_loss(pred.unsqueeze(-1).expand_as(d), target.unsqueeze(-2).expand_as(d), reduction="none")
-    sign = torch.sign(-d) / 2 + 0.5
-    return (torch.abs(tau.unsqueeze(-1) - sign) * huber * w.unsqueeze(-2)).sum(-1).mean()
-
-
-def bench(name, reps):
-    f, a_dim, hc, ha, b = PRESETS[name]
-    torch.manual_seed(0)
-    critics = nn.ModuleList([QuantileMlp(f + a_dim, hc) for _ in range(2)])
-    targets = nn.ModuleList([QuantileMlp(f + a_dim, hc) for _ in range(2)])
-    targets.load_state_dict(critics.state_dict())
-    actor = Actor(f, a_dim, ha)
-    log_alpha = torch.zeros(1, requires_grad=True)
-    log_alpha_prime = torch.zeros(1, requires_grad=True)
-    opt_c = torch.optim.Adam(critics.parameters(), lr=3e-4)
-    opt_a = torch.optim.Adam(actor.parameters(), lr=3e-4)
-    opt_t = torch.optim.Adam([log_alpha], lr=3e-4)
-    opt_l = torch.optim.Adam([log_alpha_prime], lr=3e-4)
-    z, z2 = torch.rand(b, f) * 2 - 1, torch.rand(b, f) * 2 - 1
-    act, rew, not_done = torch.rand(b, a_dim) * 2 - 1, torch.rand(b, 1), torch.ones(b, 1)
+    def update_actor(batch):
+        b = len(batch)
+        tau_hat, p = common.fractions(kind, b, n)
+        w = common.risk_weight(risk, tau_hat)
+        if clamp is not None:
+            w = w.clamp(max=clamp)
+        rw = w * p
+        a, log_prob = actor.sample(batch.obs)
+        q = critic(batch.obs, a.view(b, 1, a_dim), tau_hat).view(2, b, n)
+        rho = (q * rw).sum(2).min(0).values
+        loss = (log_prob.view(b) * log_alpha.detach().exp() - rho).mean()
+        metrics = {"actor_loss": loss.item(), "entropy": -log_prob.detach().mean().item(),
+                   "risk_value": rho.detach().mean().item()}
+        opt_actor.zero_grad()
+        loss.backward(inputs=actor_params)  # the critic is only read: no weight gradients for it
+        metrics["actor_grad_norm"] = common.grad_norm(actor_params).item()
+        opt_actor.step()
+        return metrics, log_prob.detach()
 
     def step():
-        alpha = log_alpha.exp().detach()
-        tau, _ = fractions(b)
-        tau2, p2 = fractions(b)
-        with torch.no_grad():
-            a2, logp2 = actor.sample(z2)
-            nq = torch.min(*[t(z2, a2.unsqueeze(1), tau2)[:, 0] for t in targets])
-            y = rew + 0.99 * not_done * (nq - alpha * logp2.unsqueeze(-1))
-            rep = lambda x: x.unsqueeze(1).expand(b, CQL_M, x.shape[1]).reshape(b * CQL_M, -1)
-            ac, lc = actor.sample(rep(z))
-            an, ln_ = actor.sample(rep(z2))
-            au = torch.rand(b, CQL_M, a_dim) * 2 - 1
-            acts = torch.cat([au, ac.view(b, CQL_M, a_dim), an.view(b, CQL_M, a_dim)], 1)
-            dens = torch.cat([torch.full((b, CQL_M), a_dim * math.log(0.5)), lc.view(b, CQL_M), ln_.view(b, CQL_M)], 1)
-        m = int(torch.randint(0, N, ()).item())
-        ap = log_alpha_prime.exp().clamp(0, 1e6)
-        loss, gaps = 0.0, []
-        for c in critics:
-            q = c(z, act.unsqueeze(1), tau)[:, 0]
-            qc = c(z, acts, tau[:, m:m + 1])[..., 0]
-            gap = torch.logsumexp(qc - dens, 1).mean() - q.mean()
-            gaps.append(gap)
-            loss = loss + qr_loss(q, y, tau, p2) + ap.detach() * (10 * gap - 10)
-        l_loss = -(ap * (10 * torch.stack(gaps).detach() - 10).mean())
-        opt_l.zero_grad(); l_loss.backward(); opt_l.step()
-        opt_c.zero_grad(); loss.backward(); opt_c.step()
-        tau, p = fractions(b)
-        w = (tau < 0.3).float() / 0.3 * p
-        at, lp = actor.sample(z)
-        rho = torch.min(*[(c(z, at.unsqueeze(1), tau)[:, 0] * w).sum(-1) for c in critics])
-        a_loss = (alpha * lp - rho).mean()
-        opt_a.zero_grad(); a_loss.backward(); opt_a.step()
-        t_loss = -(log_alpha.exp() * (lp.detach() - a_dim)).mean()
-        opt_t.zero_grad(); t_loss.backward(); opt_t.step()
-        with torch.no_grad():
-            for pt, pc in zip(targets.parameters(), critics.parameters()):
-                pt.mul_(1 - 5e-3).add_(5e-3 * pc)
-        return float(loss.detach()), float(a_loss.detach())
+        batch = common.upload(real, synthetic)
+        metrics = update_critic(batch)
+        a_metrics, log_prob = update_actor(batch)
+        metrics.update(a_metrics)
+        alpha_loss = 0.0
+        if autotune:
+            t_loss = (-log_alpha.exp() * (log_prob + target_entropy)).mean()
+            alpha_loss = t_loss.item()
+            opt_alpha.zero_grad()
+            t_loss.backward()
+            opt_alpha.step()
+        common.polyak(target, critic, tau)
+        metrics["alpha_loss"] = alpha_loss
+        metrics["temperature"] = log_alpha.detach().exp().item()
+        return metrics
 
-    step()
-    times = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        step()
-        times.append(time.perf_counter() - t0)
-    times.sort()
-    print(f"torch {name}: F={f} |A|={a_dim} H={hc} batch={b} N=N'={N}, update median "
-          f"{1e3 * times[len(times) // 2]:.1f} ms (min {1e3 * times[0]:.1f}, {reps} reps)")
+    return step
+
+
+# The LodacConfig defaults (crates/lodac-algos/src/lodac/config.rs) and the shapes of benches/lodac.rs.
+DEFAULTS = {
+    "critic_hidden": 256, "critic_layers": 2, "embedding": 64, "actor_hidden": [256, 256],
+    "log_std_min": -20.0, "log_std_max": 2.0, "num_quantiles": 32, "num_target_quantiles": 32,
+    "fractions": "random_partition", "kappa": 1.0, "gamma": 0.99, "tau": 5e-3, "critic_lr": 3e-4,
+    "actor_lr": 3e-4, "alpha_lr": 3e-4, "autotune_alpha": True, "initial_alpha": 1.0, "backup": "soft",
+    "risk": {"kind": "cvar", "alpha": 0.7}, "cql_uniform_actions": 10, "cql_policy_actions": 10,
+    "cql_next_policy_actions": 10, "cql_weight": 10.0, "cql_threshold": 10.0, "cql_push_up": "batch",
+    "cql_lagrange": True, "cql_alpha": 1.0, "cql_alpha_lr": 3e-4, "cql_alpha_max": 1e6, "batch_real": 128,
+    "batch_synthetic": 128,
+}
+BENCH_PRESETS = {
+    "debug": (24, 2, {"critic_hidden": 32, "actor_hidden": [32, 32], "batch_real": 32, "batch_synthetic": 32}),
+    "cpu": (160, 6, {"critic_hidden": 128, "num_quantiles": 16, "num_target_quantiles": 16,
+                     "autotune_alpha": False, "initial_alpha": 0.2, "cql_push_up": "real"}),
+    "paper": (320, 6, {}),
+}
 
 
 def main():
     torch.set_num_threads(2)
-    names = sys.argv[1:] or ["debug", "paper"]
-    for name in names:
-        bench(name, 20 if name == "debug" else 5)
+    for name in sys.argv[1:] or ["debug", "cpu", "paper"]:
+        if name not in BENCH_PRESETS:
+            sys.exit(f"unknown preset {name!r}: expected one of {sorted(BENCH_PRESETS)}")
+        f, a, over = BENCH_PRESETS[name]
+        torch.manual_seed(0)
+        spec = {"step": "lodac", "preset": name, "feat_dim": f, "action_dim": a, "config": {**DEFAULTS, **over}}
+        ms = common.time_steps(make_step(spec), 20 if name == "debug" else 5, 1)
+        print(f"torch lodac {name}: update median {statistics.median(ms):.1f} ms (min {min(ms):.1f}, {len(ms)} reps)")
 
 
 if __name__ == "__main__":

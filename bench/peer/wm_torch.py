@@ -8,7 +8,9 @@ equations as ``lodac_nn::WorldModel`` and ``lodac_algos::world_model::elbo_loss`
 - RSSM: img_in Linear([stoch, action] -> H) elu, GRUCell(H -> D); K prior heads
   Linear(D -> H) elu Linear(H -> 2S); posterior Linear([deter, embed] -> H) elu Linear(H -> 2S);
   std = softplus + min_std; is_first zeroes the previous state and the action
-- reward: Linear(F, H) elu Linear(H, H) elu Linear(H, 1), F = D + S, feature = [deter, stoch]
+- reward: Linear(F, H) elu Linear(H, H) elu Linear(H, 1), F = D + S, feature = [deter, stoch]; with
+  ``learned_reward_std`` a second such MLP (built last, as lodac's ``reward_std``) gives
+  std = softplus(raw) + 0.1 and the reward likelihood is N(r; mean, std^2)
 - decoder: Linear(F, 32d), 1x1, ConvTranspose2d 32d->4d k5, 4d->2d k5, 2d->d k6, d->3 k6 (stride 2)
 - loss (eq. 7): kl_scale * max(KL, free) - image_ll - reward_ll, unit-variance Gaussians summed over
   pixels, means over B x T; optional DreamerV2 KL balancing.
@@ -21,6 +23,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 HALF_LN_2PI = 0.5 * math.log(2 * math.pi)
+REWARD_MIN_STD = 0.1  # lodac_nn::world_model::REWARD_MIN_STD
 
 
 class Encoder(nn.Module):
@@ -112,7 +115,7 @@ class Rssm(nn.Module):
 
 
 class WorldModel(nn.Module):
-    def __init__(self, action, stoch, deter, hidden, heads, depth, min_std=0.1):
+    def __init__(self, action, stoch, deter, hidden, heads, depth, min_std=0.1, learned_reward_std=False):
         super().__init__()
         self.encoder = Encoder(depth)
         self.rssm = Rssm(stoch, deter, hidden, action, 32 * depth, heads, min_std)
@@ -121,6 +124,11 @@ class WorldModel(nn.Module):
             nn.Linear(f, hidden), nn.ELU(), nn.Linear(hidden, hidden), nn.ELU(), nn.Linear(hidden, 1)
         )
         self.decoder = Decoder(f, depth)
+        self.reward_std = None
+        if learned_reward_std:  # lodac_nn::WorldModel builds it last, after the decoder
+            self.reward_std = nn.Sequential(
+                nn.Linear(f, hidden), nn.ELU(), nn.Linear(hidden, hidden), nn.ELU(), nn.Linear(hidden, 1)
+            )
 
     def lodac_state_dict(self):
         """Parameters under lodac's names, in burn's layouts (Linear weights transposed)."""
@@ -149,6 +157,13 @@ class WorldModel(nn.Module):
         for i, c in enumerate(self.decoder.deconvs):
             out[f"decoder.deconvs.{i}.weight"] = c.weight
             out[f"decoder.deconvs.{i}.bias"] = c.bias
+        if self.reward_std is not None:
+            lins = [m for m in self.reward_std if isinstance(m, nn.Linear)]
+            for i, lin in enumerate(lins[:-1]):
+                out[f"reward_std.hidden.{i}.weight"] = lin.weight.t()
+                out[f"reward_std.hidden.{i}.bias"] = lin.bias
+            out["reward_std.output.weight"] = lins[-1].weight.t()
+            out["reward_std.output.bias"] = lins[-1].bias
         return {k: v.detach().contiguous() for k, v in out.items()}
 
 
@@ -169,7 +184,11 @@ def elbo_loss(model, images_u8, action, reward, is_first, noise, heads, kl_scale
     pixels = 64 * 64 * 3
     image_ll = (-0.5 * (img - recon) ** 2).sum((1, 2, 3)).mean() - pixels * HALF_LN_2PI
     rhat = model.reward(feat)[..., 0]
-    reward_ll = (-0.5 * (reward - rhat) ** 2).mean() - HALF_LN_2PI
+    if model.reward_std is None:
+        reward_ll = (-0.5 * (reward - rhat) ** 2).mean() - HALF_LN_2PI
+    else:
+        rstd = F.softplus(model.reward_std(feat)[..., 0]) + REWARD_MIN_STD
+        reward_ll = (-0.5 * ((reward - rhat) / rstd) ** 2 - torch.log(rstd)).mean() - HALF_LN_2PI
     kl = kl_gauss(mean, std, pm, ps).mean()
     if kl_balance is None:
         kl_term = torch.clamp(kl, min=free_nats)
@@ -177,5 +196,6 @@ def elbo_loss(model, images_u8, action, reward, is_first, noise, heads, kl_scale
         lhs = kl_gauss(mean, std, pm.detach(), ps.detach()).mean()  # trains the posterior
         rhs = kl_gauss(mean.detach(), std.detach(), pm, ps).mean()  # trains the prior
         kl_term = (1 - kl_balance) * torch.clamp(lhs, min=free_nats) + kl_balance * torch.clamp(rhs, min=free_nats)
-    loss = kl_scale * kl_term - image_ll - reward_ll
-    return {"loss": loss, "image_ll": image_ll, "reward_ll": reward_ll, "kl": kl, "recon": recon}
+    kl_loss = kl_scale * kl_term
+    loss = kl_loss - image_ll - reward_ll
+    return {"loss": loss, "image_ll": image_ll, "reward_ll": reward_ll, "kl": kl, "kl_loss": kl_loss, "recon": recon}
