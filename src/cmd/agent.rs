@@ -186,8 +186,18 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<PathBuf> {
     // `agent.iterations` may grow on --resume: Algorithm 1 continues from the checkpoint, and each
     // iteration draws from its own streams (`batches.index(i)`, `rollout.index(i)`). The algorithm's
     // learning rates may change too, to continue a run that diverged from its last good checkpoint.
+    // The other algorithms' sections are not read by this agent (its stage address leaves them out):
+    // a change there, such as a new `[lodac]` key in a preset, must not stop it from resuming.
     let mut resumable = vec!["agent.iterations".to_string()];
     resumable.extend(learning_rate_keys(&resolved.table, args.algo.section()));
+    resumable.extend(
+        Algo::ALL
+            .iter()
+            .map(|a| a.section())
+            .filter(|s| *s != args.algo.section())
+            .map(|s| format!("{s}.")),
+    );
+    resumable.dedup();
     let resumable: Vec<&str> = resumable.iter().map(String::as_str).collect();
     let run_dir = RunDir::open_extendable(
         &dir,

@@ -733,7 +733,16 @@ pub fn run_pipeline(args: &PipelineArgs) -> anyhow::Result<PipelineResult> {
         plan.agents.len(),
         plan.config.pipeline.parallel_agents,
         true,
-        |i| plan.run_agent_and_eval(i),
+        |i| {
+            // Say it now: with agents side by side, the pipeline's own error comes only after the
+            // others have finished, which may be hours later.
+            plan.run_agent_and_eval(i).inspect_err(|e| {
+                tracing::error!(
+                    "agent {} failed (the pipeline fails once the running agents end): {e:#}",
+                    plan.agents[i].0.name()
+                );
+            })
+        },
     );
     let mut reports = Vec::new();
     for (outcome, (algo, _)) in outcomes.into_iter().zip(&plan.agents) {

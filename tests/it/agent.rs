@@ -208,5 +208,30 @@ fn a_resume_may_change_the_learning_rates_and_a_diverged_agent_continues_from_it
             "run.seed=9",
         ]);
         assert!(!out.status.success(), "{algo}: a changed seed was accepted");
+        // Another algorithm's section is not this agent's configuration: a change there (a new key
+        // in a preset, say) resumes; the same change in its own section does not.
+        let other = if section == "lodac" {
+            "lompo.gamma=0.9"
+        } else {
+            "lodac.gamma=0.9"
+        };
+        ok(train(&[
+            "--resume",
+            "--set",
+            "agent.iterations=4",
+            "--set",
+            other,
+        ]));
+        let own = format!("{section}.gamma=0.9");
+        let out = train(&["--resume", "--set", "agent.iterations=4", "--set", &own]);
+        assert!(
+            !out.status.success(),
+            "{algo}: a changed {own} was accepted"
+        );
+        assert!(
+            stderr(&out).contains(&format!("{section}.gamma")),
+            "{}",
+            stderr(&out)
+        );
     }
 }

@@ -119,6 +119,8 @@ impl RunDir {
 
     /// [`open`](Self::open), where a resume may change the dotted keys in `extendable` (a stage's
     /// length, e.g. `world_model.steps`: the run continues from its checkpoint to the new length).
+    /// An entry ending in `.` (e.g. `lompo.`) allows every key below it: a section the run does not
+    /// read.
     /// The stored `config.toml` is then replaced by the new one, and `command.txt` records the
     /// command that extended it.
     pub fn open_extendable(
@@ -160,7 +162,11 @@ impl RunDir {
             let stored_path = root.join("config.toml");
             let stored = fs::read_to_string(&stored_path).map_err(io(&stored_path))?;
             let mut keys = differing_keys(&stored, config_toml);
-            keys.retain(|k| !extendable.contains(&k.as_str()));
+            keys.retain(|k| {
+                !extendable
+                    .iter()
+                    .any(|e| k == e || (e.ends_with('.') && k.starts_with(e)))
+            });
             if !keys.is_empty() {
                 return Err(RunDirError::ConfigChanged {
                     path: root.to_path_buf(),
@@ -455,6 +461,31 @@ mod tests {
             msg.contains("world_model.lr") && !msg.contains("world_model.steps"),
             "{msg}"
         );
+        // A section prefix allows every key below it, and only below it.
+        let section = longer.replace(
+            "[run]\nseed = 1\n",
+            "[run]\nseed = 1\n\n[lompo]\ngamma = 0.9\n",
+        );
+        let dir = RunDir::open_extendable(
+            &root,
+            Reuse::Resume,
+            &section,
+            "section",
+            &build(),
+            &["lompo.", "world_model.ste"],
+        )
+        .expect("a new key in an allowed section resumes");
+        drop(dir);
+        let err = RunDir::open_extendable(
+            &root,
+            Reuse::Resume,
+            &longer.replace("steps = 30", "steps = 31"),
+            "z",
+            &build(),
+            &["lompo.", "world_model.ste"],
+        )
+        .expect_err("a prefix without the dot is not a section");
+        assert!(err.to_string().contains("world_model.steps"), "{err}");
         // Without the stage's permission, the length is a change like any other.
         let err = RunDir::open(&root, Reuse::Resume, first, "y", &build()).expect_err("plain open");
         assert!(err.to_string().contains("world_model.steps"), "{err}");
