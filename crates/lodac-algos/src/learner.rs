@@ -257,14 +257,14 @@ impl<A: Algorithm> LatentAgent for Learner<A> {
 
     fn act(&mut self, feat: &[f32], n: usize) -> Vec<f32> {
         let z = self.features(feat, n);
-        let nets = untracked(&self.nets);
+        let nets = crate::shared::untracked(&self.nets);
         let rng = self.act_rng.as_mut().unwrap_or(&mut self.rng);
         HostTensor::from_tensor(self.algo.act(&nets, z, rng)).data
     }
 
     fn mean_action(&self, feat: &[f32], n: usize) -> Vec<f32> {
         let z = self.features(feat, n);
-        HostTensor::from_tensor(self.algo.mean_action(&untracked(&self.nets), z)).data
+        HostTensor::from_tensor(self.algo.mean_action(&crate::shared::untracked(&self.nets), z)).data
     }
 
     fn updates(&self) -> u64 {
@@ -303,16 +303,4 @@ impl<A: Algorithm> LatentAgent for Learner<A> {
         self.updates = state.updates;
         Ok(())
     }
-}
-
-/// A copy of `nets` whose parameters record no autodiff graph, for acting (rollouts, evaluation).
-///
-/// Acting with the tracked parameters left the forward graphs of `sample` in burn-autodiff 0.22.1's
-/// graph registry (nothing ever runs their backward), and every later `backward` swept all of them
-/// (`GraphCleaner::cleanup_orphaned_entries`): on walker the LODAC update went from 0.5 s to 2 s,
-/// 45% of it in that sweep (docs/performance.md). The parameters are forced first, because `no_grad`
-/// on a not-yet-initialised clone would switch off the original's gradients too
-/// ([`lodac_nn::init_params`]). The values are the same, so the actions are too.
-fn untracked<M: lodac_nn::Module>(nets: &M) -> M {
-    lodac_nn::init_params(nets.clone()).no_grad()
 }

@@ -184,3 +184,16 @@ impl MetricSink for Vec<(String, u64, f64)> {
         Ok(())
     }
 }
+
+/// A copy of `module` whose parameters record no autodiff graph: for acting (rollouts, evaluation)
+/// and for the forward passes of an update whose outputs are detached (target actions, CQL actions).
+///
+/// Running those on the tracked parameters left their forward graphs in burn-autodiff 0.22.1's
+/// registry (nothing runs their backward), and every later `backward` swept all of them
+/// (`GraphCleaner::cleanup_orphaned_entries`): on walker the LODAC update went from 0.5 s to 2 s
+/// after its first rollouts, 45% of it in that sweep (docs/performance.md, session 13). The
+/// parameters are forced first, because `no_grad` on a not-yet-initialised clone would switch off the
+/// original's gradients too ([`lodac_nn::init_params`]). The values are the same, so are the results.
+pub(crate) fn untracked<M: lodac_nn::Module>(module: &M) -> M {
+    lodac_nn::init_params(module.clone()).no_grad()
+}

@@ -36,7 +36,7 @@ use rand::RngExt;
 use rand::rngs::ChaCha8Rng;
 
 use super::config::ComboConfig;
-use crate::shared::{Batch, LogScalar};
+use crate::shared::{Batch, LogScalar, untracked};
 use crate::twin_q::{critic_loss, twin_mean_rows};
 
 /// The networks of COMBO's agent (SAC's, with ReLU MLPs).
@@ -373,11 +373,12 @@ pub fn update(
     let a_dim = nets.actor.action_dim;
     let alpha = nets.temperature.alpha();
 
-    // Critic.
+    // Critic. The target and CQL actions are detached: the actor runs without recording a graph.
+    let actor = untracked(&nets.actor);
     let noise = normal_tensor(rng, n, a_dim, &device);
     let y = td_target(
         &nets.target_critic,
-        &nets.actor,
+        &actor,
         batch.next_obs.clone(),
         batch.rewards.clone(),
         batch.not_done.clone(),
@@ -388,7 +389,7 @@ pub fn update(
     let samples = CqlSamples::draw(rng, n_syn, step.cql_action_samples, a_dim, &device);
     let cql = cql_regularizer(
         &nets.critic,
-        &nets.actor,
+        &actor,
         &CqlBatch::split(batch, n_real),
         &samples,
         step.cql_temperature,

@@ -16,7 +16,7 @@ use super::loss::{
     LN_HALF, actor_objective, cql_gap, cql_penalty, lagrange_loss, quantile_huber_loss,
     risk_weights, td_target,
 };
-use crate::shared::{Batch, LogScalar};
+use crate::shared::{Batch, LogScalar, untracked};
 
 /// The networks and learned scalars of LODAC.
 #[derive(Module, Debug)]
@@ -163,7 +163,9 @@ pub fn update_critic(
         Backup::Plain => Tensor::<1>::zeros([1], &device),
     };
     let noise = normal_tensor(rng, b, a_dim, &device);
-    let (next_a, next_logp) = nets.actor.sample(batch.next_obs.clone(), noise);
+    // The target and CQL actions are detached: sample them without recording a graph.
+    let actor = untracked(&nets.actor);
+    let (next_a, next_logp) = actor.sample(batch.next_obs.clone(), noise);
     let next_q = nets
         .target_critic
         .forward(
@@ -214,7 +216,7 @@ pub fn update_critic(
             (&batch.next_obs, config.cql_next_policy_actions),
         ] {
             if count > 0 {
-                let (act, logp) = policy_actions(&nets.actor, obs.clone(), count, rng);
+                let (act, logp) = policy_actions(&actor, obs.clone(), count, rng);
                 actions.push(act);
                 log_density.push(logp);
             }

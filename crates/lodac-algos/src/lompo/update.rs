@@ -22,7 +22,7 @@ use lodac_nn::{
 };
 
 use super::config::LompoConfig;
-use crate::shared::Batch;
+use crate::shared::{Batch, untracked};
 use crate::twin_q::twin_mean_rows;
 pub use crate::twin_q::{CriticLoss, critic_loss};
 
@@ -165,9 +165,10 @@ pub fn update(
         n_real >= 1 && n_real < n,
         "LOMPO batch of {n} rows with n_real = {n_real}: both parts must be non-empty"
     );
+    // The target action is detached: the actor runs without recording a graph.
     let y = td_target(
         &nets.target_critic,
-        &nets.actor,
+        &untracked(&nets.actor),
         batch.next_obs.clone(),
         batch.rewards.clone(),
         batch.not_done.clone(),

@@ -20,7 +20,7 @@ use lodac_nn::{
 use rand::rngs::ChaCha8Rng;
 
 use super::config::SacConfig;
-use crate::shared::{Batch, LogScalar};
+use crate::shared::{Batch, LogScalar, untracked};
 use lodac_nn::burn;
 
 /// The networks of SAC.
@@ -91,7 +91,8 @@ pub fn update_critic(
     let device = batch.obs.device();
     let (n, a_dim) = (batch.len(), nets.actor.action_dim);
     let noise = normal_tensor(rng, n, a_dim, &device);
-    let (next_a, next_logp) = nets.actor.sample(batch.next_obs.clone(), noise);
+    // The target action is detached: sample it without recording a graph.
+    let (next_a, next_logp) = untracked(&nets.actor).sample(batch.next_obs.clone(), noise);
     let alpha = nets.temperature.alpha().unsqueeze::<2>(); // [1, 1]
     let next_q = nets.target_critic.min_q(batch.next_obs.clone(), next_a) - next_logp * alpha;
     let y = (batch.rewards.clone() + batch.not_done.clone() * next_q.mul_scalar(gamma)).detach();
