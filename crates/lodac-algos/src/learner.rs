@@ -264,7 +264,11 @@ impl<A: Algorithm> LatentAgent for Learner<A> {
 
     fn mean_action(&self, feat: &[f32], n: usize) -> Vec<f32> {
         let z = self.features(feat, n);
-        HostTensor::from_tensor(self.algo.mean_action(&crate::shared::untracked(&self.nets), z)).data
+        HostTensor::from_tensor(
+            self.algo
+                .mean_action(&crate::shared::untracked(&self.nets), z),
+        )
+        .data
     }
 
     fn updates(&self) -> u64 {
