@@ -24,8 +24,11 @@ use crate::config::{LodacConfig, resolve_args};
 pub struct BenchArgs {
     /// The training step to time: `world-model`, `sac`, or an agent update (`lodac`,
     /// `lodac-neutral`, `lompo`, `combo`, `lodac-o`).
+    #[arg(long, required_unless_present = "list_steps")]
+    pub step: Option<String>,
+    /// Print the steps `--step` knows, one per line, and exit (`cargo xtask bench` reads them).
     #[arg(long)]
-    pub step: String,
+    pub list_steps: bool,
     /// The task whose action (and, for `sac`, state) size the step uses.
     #[arg(long, default_value = "walker_walk")]
     pub task: String,
@@ -213,12 +216,21 @@ fn build(
 
 /// Run `lodac bench`.
 pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
+    if args.list_steps {
+        for step in STEPS {
+            println!("{step}");
+        }
+        return Ok(());
+    }
+    let Some(step_name) = args.step.as_deref() else {
+        anyhow::bail!("--step is required (see --list-steps)");
+    };
     if args.reps == 0 {
         anyhow::bail!("--reps must be at least 1");
     }
     let resolved = resolve_args(&args.config)?;
     let task = lodac_envs::task_info(&args.task).map_err(|e| anyhow::anyhow!("--task: {e}"))?;
-    let (mut spec, mut step) = build(&args.step, &resolved.value, &resolved.table, task)?;
+    let (mut spec, mut step) = build(step_name, &resolved.value, &resolved.table, task)?;
     if let Some(preset) = &args.config.preset {
         spec["preset"] = json!(preset);
     }
@@ -241,15 +253,14 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
     sorted.sort_by(f64::total_cmp);
     let median = sorted[sorted.len() / 2];
     eprintln!(
-        "lodac {}: median {median:.1} ms over {} steps (min {:.1}, max {:.1})",
-        args.step,
+        "lodac {step_name}: median {median:.1} ms over {} steps (min {:.1}, max {:.1})",
         ms.len(),
         sorted[0],
         sorted[sorted.len() - 1]
     );
     println!(
         "{}",
-        json!({"step": args.step, "median_ms": median, "ms": ms, "threads": rayon_threads()})
+        json!({"step": step_name, "median_ms": median, "ms": ms, "threads": rayon_threads()})
     );
     Ok(())
 }

@@ -338,6 +338,21 @@ fn a_closed_stdout_ends_the_command_quietly_with_status_141() {
 #[test]
 fn bench_times_each_step_and_writes_the_shapes_the_peer_reads() {
     let dir = tempfile::tempdir().expect("tempdir");
+    // The steps `cargo xtask bench` times, in its table's order.
+    let listed = stdout(&ok(lodac(&["bench", "--list-steps"])));
+    assert_eq!(
+        listed.lines().collect::<Vec<_>>(),
+        [
+            "world-model",
+            "lodac",
+            "lodac-neutral",
+            "lompo",
+            "combo",
+            "lodac-o",
+            "sac"
+        ],
+        "{listed}"
+    );
     for step in [
         "world-model",
         "lodac-neutral",

@@ -10,22 +10,12 @@ use std::process::Command;
 
 use anyhow::{Context, bail};
 
-/// The steps, in the order of the table (`lodac bench --step`).
-const STEPS: [&str; 7] = [
-    "world-model",
-    "lodac",
-    "lodac-neutral",
-    "lompo",
-    "combo",
-    "lodac-o",
-    "sac",
-];
-
 /// What `cargo xtask bench` was asked for.
 struct Options {
     rounds: usize,
     reps: usize,
     shapes: Vec<String>,
+    /// Empty: every step `lodac bench --list-steps` prints, in its order.
     steps: Vec<String>,
     eval_run: Option<PathBuf>,
     out: PathBuf,
@@ -44,7 +34,7 @@ fn parse(args: &[String]) -> anyhow::Result<Options> {
         rounds: 2,
         reps: 10,
         shapes: vec!["cpu".into(), "paper".into()],
-        steps: STEPS.iter().map(|s| s.to_string()).collect(),
+        steps: Vec::new(),
         eval_run: None,
         out: PathBuf::from("target/bench/steps.md"),
     };
@@ -66,11 +56,6 @@ fn parse(args: &[String]) -> anyhow::Result<Options> {
                 std::process::exit(0);
             }
             other => bail!("unknown argument `{other}`\n\n{USAGE}"),
-        }
-    }
-    for s in &o.steps {
-        if !STEPS.contains(&s.as_str()) {
-            bail!("unknown step `{s}`; the steps are: {}", STEPS.join(", "));
         }
     }
     if o.rounds == 0 || o.reps == 0 {
@@ -144,6 +129,24 @@ pub fn bench(root: &Path, args: &[String]) -> anyhow::Result<()> {
             .current_dir(root),
     )?;
     let lodac = root.join("target/release/lodac");
+    let known = String::from_utf8(
+        Command::new(&lodac)
+            .args(["bench", "--list-steps"])
+            .output()
+            .context("running lodac bench --list-steps")?
+            .stdout,
+    )?;
+    let known: Vec<String> = known.lines().map(String::from).collect();
+    let steps = if o.steps.is_empty() {
+        known.clone()
+    } else {
+        o.steps.clone()
+    };
+    for s in &steps {
+        if !known.contains(s) {
+            bail!("unknown step `{s}`; the steps are: {}", known.join(", "));
+        }
+    }
     let python = root.join(".venv-torch/bin/python");
     let peer = root.join("bench/peer/steps.py");
     let have_peer = python.is_file() && peer.is_file();
@@ -162,7 +165,7 @@ pub fn bench(root: &Path, args: &[String]) -> anyhow::Result<()> {
     let cells: Vec<(String, String)> = o
         .shapes
         .iter()
-        .flat_map(|sh| o.steps.iter().map(move |st| (sh.clone(), st.clone())))
+        .flat_map(|sh| steps.iter().map(move |st| (sh.clone(), st.clone())))
         .collect();
     for (shape, step) in &cells {
         let spec = spec_dir.join(format!("{step}-{shape}.json"));
