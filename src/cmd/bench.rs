@@ -260,15 +260,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
     );
     println!(
         "{}",
-        json!({"step": step_name, "median_ms": median, "ms": ms, "threads": rayon_threads()})
+        json!({"step": step_name, "median_ms": median, "ms": ms, "threads": rayon::current_num_threads()})
     );
     Ok(())
-}
-
-/// The threads the CPU backend's matrix products use (`RAYON_NUM_THREADS`, else the cores).
-fn rayon_threads() -> usize {
-    std::env::var("RAYON_NUM_THREADS")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, usize::from))
 }

@@ -214,11 +214,13 @@ pub fn bench(root: &Path, args: &[String]) -> anyhow::Result<()> {
     let mut table = String::new();
     writeln!(
         table,
-        "`cargo xtask bench` on {} ({} rounds, median of {} steps each; PyTorch {}, 2 threads). \
-         Ratio = torch ms / lodac ms, above 1 means lodac is faster.\n",
+        "`cargo xtask bench` on {} ({} rounds, median of {} steps each, {} for the paper-shape \
+         world model; PyTorch {}, 2 threads). Ratio = torch ms / lodac ms, above 1 means lodac is \
+         faster.\n",
         cpu_name(),
         o.rounds,
         o.reps,
+        reps_for("world-model", "paper", o.reps).0,
         if have_peer { "peer" } else { "not installed" },
     )?;
     writeln!(table, "| step | shape | PyTorch ms | lodac ms | ratio |")?;

@@ -15,7 +15,7 @@ use lodac_nn::{
 use rand::rngs::ChaCha8Rng;
 
 use crate::agent::{AgentState, LatentAgent, Metric};
-use crate::shared::Batch;
+use crate::shared::{Batch, untracked};
 
 /// Checkpoint prefix of every agent's modules (`agent.<field path>`) and optimizers
 /// (`agent.optim.<name>`).
@@ -257,18 +257,14 @@ impl<A: Algorithm> LatentAgent for Learner<A> {
 
     fn act(&mut self, feat: &[f32], n: usize) -> Vec<f32> {
         let z = self.features(feat, n);
-        let nets = crate::shared::untracked(&self.nets);
+        let nets = untracked(&self.nets);
         let rng = self.act_rng.as_mut().unwrap_or(&mut self.rng);
         HostTensor::from_tensor(self.algo.act(&nets, z, rng)).data
     }
 
     fn mean_action(&self, feat: &[f32], n: usize) -> Vec<f32> {
         let z = self.features(feat, n);
-        HostTensor::from_tensor(
-            self.algo
-                .mean_action(&crate::shared::untracked(&self.nets), z),
-        )
-        .data
+        HostTensor::from_tensor(self.algo.mean_action(&untracked(&self.nets), z)).data
     }
 
     fn updates(&self) -> u64 {

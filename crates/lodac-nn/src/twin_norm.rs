@@ -17,9 +17,9 @@
 //!
 //! Rows are independent, so they run in parallel (rayon); `dgamma` and `dbeta` add fixed blocks of
 //! rows in order, so results do not depend on the number of threads. Values and gradients equal the
-//! composed burn ops within 1e-5 relative (2e-5 for the gradients; `tests/it/twin_norm.rs`), not bit for bit (other summation
-//! order). Implemented on burn's CPU backend; [`twin_norm_act`] falls back to the composed ops on any
-//! other backend.
+//! composed burn ops within 1e-5 relative (2e-5 for the gradients; `tests/it/twin_norm.rs`), not bit
+//! for bit (other summation order). Implemented on burn's CPU backend; [`twin_norm_act`] falls back
+//! to the composed ops on any other backend.
 
 use burn::backend::autodiff::Autodiff;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;

@@ -169,6 +169,8 @@ pub fn evaluate_policy(
                 *running = !step.done();
                 Ok(())
             })
+            // Collected in episode order, so that an error names the first failing episode, as the
+            // serial loop did (rayon's own `Result` collect returns whichever error comes first).
             .collect::<Vec<Result<(), EnvError>>>()
             .into_iter()
             .collect::<Result<(), EnvError>>()?;
