@@ -34,15 +34,9 @@ def make_step(spec):
         raise SpecError(f"combo.batch_size = {total} with real_ratio = {c['real_ratio']}: both parts must be >= 1")
     gamma, tau, beta = c["gamma"], c["tau"], c["conservative_weight"]
     m, temp = c["cql_action_samples"], c["cql_temperature"]
-    autotune = c["autotune_alpha"]
-    target_entropy = c.get("target_entropy", -float(a_dim))
-    actor = common.TanhGaussianActor(f, c["actor_hidden"], a_dim, c["log_std_min"], c["log_std_max"])
-    critic = common.TwinQ(f, a_dim, c["critic_hidden"])
-    target = common.target_network(critic)
-    log_alpha = torch.tensor([math.log(c["initial_alpha"])], requires_grad=True)
-    opt_critic = torch.optim.Adam(critic.parameters(), lr=c["critic_lr"])
-    opt_actor = torch.optim.Adam(actor.parameters(), lr=c["actor_lr"])
-    opt_alpha = torch.optim.Adam([log_alpha], lr=c["alpha_lr"])
+    nets = common.SacNets(c, f, a_dim, c["actor_hidden"], c["critic_hidden"])
+    actor, critic, target, log_alpha = nets.actor, nets.critic, nets.target, nets.log_alpha
+    opt_critic, opt_actor = nets.opt_critic, nets.opt_actor
     real = common.host_batch(n_real, f, a_dim, 1)
     synthetic = common.host_batch(n_syn, f, a_dim, 2)
     log_uniform = -a_dim * math.log(2.0)
@@ -100,14 +94,7 @@ def make_step(spec):
         metrics["losses/actor_grad_norm"] = common.grad_norm(actor.parameters()).item()
         opt_actor.step()
         log_prob = log_prob.detach()
-        # Temperature.
-        alpha_loss = 0.0
-        if autotune:
-            t_loss = (-log_alpha.exp() * (log_prob + target_entropy)).mean()
-            opt_alpha.zero_grad()
-            t_loss.backward()
-            opt_alpha.step()
-            alpha_loss = t_loss.item()
+        alpha_loss = nets.temperature_step(log_prob)
         metrics.update({"losses/actor": a_loss.item(), "losses/alpha": alpha_loss,
                         "charts/alpha": log_alpha.detach().exp().item(),
                         "charts/entropy": -log_prob.mean().item()})

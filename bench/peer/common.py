@@ -11,6 +11,7 @@ Everything here mirrors a piece of lodac's Rust code, named in each docstring:
   two ``QuantileMlp`` modules (an alternative, ``"critic_impl": "codac"`` in a SPEC).
 - ``quantile_huber``, ``fractions``, ``risk_weight``, ``risk_distort`` (neutral, CVaR, Wang, CPW): ``lodac_algos::distributional``,
   ``lodac::fractions`` and ``lodac_core::risk``.
+- ``SacNets``: the networks, temperature and Adams SAC and COMBO share.
 - ``polyak``, ``grad_norm``, ``time_steps``.
 """
 
@@ -155,6 +156,34 @@ class TwinQ(nn.Module):
     def min_q(self, obs, action):
         q1, q2 = self(obs, action)
         return torch.min(q1, q2)
+
+
+class SacNets:
+    """SAC's networks and learned temperature with their Adams, as ``lodac_algos::sac::SacNets`` and
+    COMBO's ``ComboNets`` (the same parts): tanh-Gaussian actor, twin Q and its target, log alpha. Built
+    in that order, so torch's generator draws the same weights as before this class existed."""
+
+    def __init__(self, c, obs_dim, a_dim, actor_hidden, critic_hidden):
+        self.actor = TanhGaussianActor(obs_dim, actor_hidden, a_dim, c["log_std_min"], c["log_std_max"])
+        self.critic = TwinQ(obs_dim, a_dim, critic_hidden)
+        self.target = target_network(self.critic)
+        self.log_alpha = torch.tensor([math.log(c["initial_alpha"])], requires_grad=True)
+        self.opt_critic = torch.optim.Adam(self.critic.parameters(), lr=c["critic_lr"])
+        self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=c["actor_lr"])
+        self.opt_alpha = torch.optim.Adam([self.log_alpha], lr=c["alpha_lr"])
+        self.autotune = c["autotune_alpha"]
+        self.target_entropy = c.get("target_entropy", -float(a_dim))
+
+    def temperature_step(self, log_prob):
+        """SAC v2's temperature step on the actor step's detached ``log pi``; its loss (0 when the
+        temperature is fixed)."""
+        if not self.autotune:
+            return 0.0
+        t_loss = (-self.log_alpha.exp() * (log_prob + self.target_entropy)).mean()
+        self.opt_alpha.zero_grad()
+        t_loss.backward()
+        self.opt_alpha.step()
+        return t_loss.item()
 
 
 def target_network(net):

@@ -11,7 +11,6 @@
 - 8 scalars read back (CleanRL's tags).
 """
 
-import math
 import sys
 
 import numpy as np
@@ -26,15 +25,9 @@ def make_step(spec):
     obs_dim, a_dim = common.spec_int(spec, "obs_dim"), common.spec_int(spec, "action_dim")
     size = int(spec.get("buffer_size", 10_000))
     bs, gamma, tau = c["batch_size"], c["gamma"], c["tau"]
-    autotune = c["autotune_alpha"]
-    target_entropy = c.get("target_entropy", -float(a_dim))
-    actor = common.TanhGaussianActor(obs_dim, c["hidden"], a_dim, c["log_std_min"], c["log_std_max"])
-    critic = common.TwinQ(obs_dim, a_dim, c["hidden"])
-    target = common.target_network(critic)
-    log_alpha = torch.tensor([math.log(c["initial_alpha"])], requires_grad=True)
-    opt_critic = torch.optim.Adam(critic.parameters(), lr=c["critic_lr"])
-    opt_actor = torch.optim.Adam(actor.parameters(), lr=c["actor_lr"])
-    opt_alpha = torch.optim.Adam([log_alpha], lr=c["alpha_lr"])
+    nets = common.SacNets(c, obs_dim, a_dim, c["hidden"], c["hidden"])
+    actor, critic, target, log_alpha = nets.actor, nets.critic, nets.target, nets.log_alpha
+    opt_critic, opt_actor = nets.opt_critic, nets.opt_actor
     buf = common.host_batch(size, obs_dim, a_dim, 0)
     buf.rewards[:] = 0.5  # filled_buffer() of benches/sac.rs
     rng = np.random.default_rng(3)
@@ -64,14 +57,7 @@ def make_step(spec):
         a_loss.backward()
         opt_actor.step()
         log_prob = log_prob.detach()
-        # Temperature.
-        alpha_loss = 0.0
-        if autotune:
-            t_loss = (-log_alpha.exp() * (log_prob + target_entropy)).mean()
-            opt_alpha.zero_grad()
-            t_loss.backward()
-            opt_alpha.step()
-            alpha_loss = t_loss.item()
+        alpha_loss = nets.temperature_step(log_prob)
         return {
             "losses/qf1": qf1_loss.item(), "losses/qf2": qf2_loss.item(),
             "losses/qf1_values": q1.detach().mean().item(), "losses/qf2_values": q2.detach().mean().item(),
