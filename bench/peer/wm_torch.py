@@ -146,24 +146,24 @@ class WorldModel(nn.Module):
         out["rssm.gru.hidden.bias"] = r.gru.bias_hh
         for n in ["w1", "b1", "w2", "b2"]:
             out[f"rssm.prior.{n}"] = getattr(r, n)
-        lins = [m for m in self.reward if isinstance(m, nn.Linear)]
-        for i, lin in enumerate(lins[:-1]):
-            out[f"reward.hidden.{i}.weight"] = lin.weight.t()
-            out[f"reward.hidden.{i}.bias"] = lin.bias
-        out["reward.output.weight"] = lins[-1].weight.t()
-        out["reward.output.bias"] = lins[-1].bias
+
+        def mlp(prefix, seq):
+            # lodac_nn::Mlp's names: hidden.{i} then output, weights as [in, out].
+            lins = [m for m in seq if isinstance(m, nn.Linear)]
+            for i, lin in enumerate(lins[:-1]):
+                out[f"{prefix}.hidden.{i}.weight"] = lin.weight.t()
+                out[f"{prefix}.hidden.{i}.bias"] = lin.bias
+            out[f"{prefix}.output.weight"] = lins[-1].weight.t()
+            out[f"{prefix}.output.bias"] = lins[-1].bias
+
+        mlp("reward", self.reward)
         out["decoder.dense.weight"] = self.decoder.dense.weight.t()
         out["decoder.dense.bias"] = self.decoder.dense.bias
         for i, c in enumerate(self.decoder.deconvs):
             out[f"decoder.deconvs.{i}.weight"] = c.weight
             out[f"decoder.deconvs.{i}.bias"] = c.bias
         if self.reward_std is not None:
-            lins = [m for m in self.reward_std if isinstance(m, nn.Linear)]
-            for i, lin in enumerate(lins[:-1]):
-                out[f"reward_std.hidden.{i}.weight"] = lin.weight.t()
-                out[f"reward_std.hidden.{i}.bias"] = lin.bias
-            out["reward_std.output.weight"] = lins[-1].weight.t()
-            out["reward_std.output.bias"] = lins[-1].bias
+            mlp("reward_std", self.reward_std)
         return {k: v.detach().contiguous() for k, v in out.items()}
 
 
