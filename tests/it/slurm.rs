@@ -167,7 +167,9 @@ impl Drop for Cluster {
     }
 }
 
-/// A copy of `experiments/smoke.toml` in `dir` whose runs go to `dir/runs`.
+/// A copy of `experiments/smoke.toml` in `dir` whose runs go to `dir/runs`, on its `mixed` dataset
+/// alone: 4 cells (2 seeds x 2 algorithms) with shared dataset and world-model stages are as much of a
+/// test of the scheduler as the file's 8, at half the time (the grid runs twice: locally and on Slurm).
 fn smoke_copy(dir: &Path) -> PathBuf {
     let text = std::fs::read_to_string(concat!(
         env!("CARGO_MANIFEST_DIR"),
@@ -175,10 +177,16 @@ fn smoke_copy(dir: &Path) -> PathBuf {
     ))
     .expect("experiments/smoke.toml");
     let runs = format!("set = [\"run.runs_dir={}\"]\n", dir.join("runs").display());
+    let datasets = "datasets = [\"mixed\", \"random\"]\n";
+    assert!(
+        text.contains(datasets),
+        "experiments/smoke.toml changed its datasets line"
+    );
     let file = dir.join("smoke.toml");
     std::fs::write(
         &file,
-        text.replacen("[experiment]\n", &format!("[experiment]\n{runs}"), 1),
+        text.replacen("[experiment]\n", &format!("[experiment]\n{runs}"), 1)
+            .replacen(datasets, "datasets = [\"mixed\"]\n", 1),
     )
     .expect("write");
     file
@@ -283,7 +291,7 @@ fn smoke_grid_on_slurm_with_a_requeued_task_reports_as_the_local_run() {
         std::thread::sleep(Duration::from_millis(500));
     }
     let status = common::stdout(&ok(lodac(&["experiment", "status", remote_arg])));
-    assert!(status.contains("8 done"), "{status}");
+    assert!(status.contains("4 done"), "{status}");
     // The requeued task's log (appended over its attempts) ends with its stage finished.
     let index = requeued.split('_').nth(1).expect("an array index");
     let log = std::fs::read_to_string(remote.join(format!(

@@ -9,7 +9,10 @@
 //!   as root), for the test that runs `lodac experiment submit --slurm` on a one-node cluster (tests/it/slurm.rs);
 //! - `bench`: every training step beside its PyTorch peer (`lodac bench`, `bench/peer/steps.py`), the
 //!   table of torch ms / lodac ms (`cargo xtask bench --help`);
-//! - `ci`: run exactly what CI runs (`.ci/run`: setup, fmt check, clippy, the README's test command).
+//! - `lint`: `cargo fmt --check` and `cargo clippy --workspace --all-targets --features mujoco -D warnings`
+//!   (run before pushing; CI checks formatting only, as clippy's separate build of every crate doubled
+//!   CI's compile time);
+//! - `ci`: run exactly what CI runs (`.ci/run`: setup, fmt check, the README's test command).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -31,12 +34,29 @@ fn main() -> anyhow::Result<()> {
         "setup-slurm" => setup_slurm(),
         "parity" => parity(&root, std::env::args().skip(2).collect()),
         "bench" => bench::bench(&root, &std::env::args().skip(2).collect::<Vec<_>>()),
+        "lint" => {
+            run(Command::new("cargo")
+                .args(["fmt", "--all", "--", "--check"])
+                .current_dir(&root))?;
+            run(Command::new("cargo")
+                .args([
+                    "clippy",
+                    "--workspace",
+                    "--all-targets",
+                    "--features",
+                    "mujoco",
+                    "--",
+                    "-D",
+                    "warnings",
+                ])
+                .current_dir(&root))
+        }
         "ci" => run(Command::new("bash")
             .arg(root.join(".ci/run"))
             .current_dir(&root)),
         _ => {
             eprintln!(
-                "usage: cargo xtask <task>\n\ntasks:\n  setup         create .venv with python/requirements.txt (needed by the tests), then setup-mujoco, and setup-slurm as root\n  setup-mujoco  put the pinned MuJoCo 3.17.0 library into third_party/mujoco/lib (for --features mujoco)\n  setup-slurm   install Slurm and munge from Debian's packages (root; for tests/it/slurm.rs)\n  parity        compare walker_walk with dm_control (creates .venv-parity; extra arguments go to the script)\n  bench         every training step beside its PyTorch peer, torch ms / lodac ms (--help for options)\n  ci            run .ci/run: setup, cargo fmt --check, clippy -D warnings, the test suite"
+                "usage: cargo xtask <task>\n\ntasks:\n  setup         create .venv with python/requirements.txt (needed by the tests), then setup-mujoco, and setup-slurm as root\n  setup-mujoco  put the pinned MuJoCo 3.17.0 library into third_party/mujoco/lib (for --features mujoco)\n  setup-slurm   install Slurm and munge from Debian's packages (root; for tests/it/slurm.rs)\n  parity        compare walker_walk with dm_control (creates .venv-parity; extra arguments go to the script)\n  bench         every training step beside its PyTorch peer, torch ms / lodac ms (--help for options)\n  lint          cargo fmt --check and cargo clippy -D warnings (before pushing)\n  ci            run .ci/run: setup, cargo fmt --check, the test suite"
             );
             if task.is_empty() || task == "help" || task == "--help" {
                 Ok(())
