@@ -28,10 +28,17 @@ impl LogScalar {
 
     /// `exp(log_alpha)`, detached.
     ///
+    /// Detached *before* the `exp`: an `exp` of the tracked parameter would register a node in the
+    /// parameter's autodiff graph that no backward ever consumes. burn-autodiff 0.22.1 keeps such nodes
+    /// for as long as the parameter lives, and every later `backward` sweeps them all
+    /// (`GraphCleaner::cleanup_orphaned_entries`, whose cost grows with their number squared): with
+    /// two or three calls per update the LODAC update slowed from 124 to 307 ms within 1500 updates
+    /// (debug shapes; docs/performance.md, session 14). The value is the same.
+    ///
     /// # Shapes
     /// - returns: `[1]`
     pub fn alpha(&self) -> Tensor<1> {
-        self.log_alpha.val().exp().detach()
+        self.log_alpha.val().detach().exp()
     }
 }
 
