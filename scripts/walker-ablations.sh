@@ -1,0 +1,52 @@
+#!/usr/bin/env bash
+# The LODAC ablations of docs/walker.md on the medium dataset (leads 3 and 4), each a `lodac pipeline`
+# of LODAC alone in the medium world model of scripts/walker.sh (run that first, at least with
+# `DATASETS=medium UNTIL=world-model`), seed 0, `cpu` preset plus the settings below. Resumable and
+# content-addressed like scripts/walker.sh: rerun after an interruption.
+#
+#   scripts/walker-ablations.sh                  # every ablation, one after the other
+#   ABLATIONS="alpha-lr-3e-3 cql-fixed-1" scripts/walker-ablations.sh
+#   PARALLEL=1 scripts/walker-ablations.sh       # all at once, one process and one rayon thread each
+#
+# Logs and records: runs/walker-logs/medium-seed0-lodac-<ablation>.{log,json}.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+LODAC=${LODAC:-}
+SEED=${SEED:-0}
+PARALLEL=${PARALLEL:-}
+LOGS=runs/walker-logs
+data=data/walker_walk/medium-stochastic
+mkdir -p "$LOGS"
+[[ -f "$data/manifest.json" ]] || { echo "no $data: run DATASETS=medium scripts/walker.sh first" >&2; exit 1; }
+
+if [[ -z "$LODAC" ]]; then
+  cargo build --release --features mujoco
+  LODAC=target/release/lodac
+fi
+
+# name -> the `--set` values on top of the `cpu` preset.
+declare -A SETTINGS=(
+  # Lead 3: CODAC's soft target `Z' - beta log pi` instead of the preset's plain one.
+  [soft-backup]="lodac.backup=soft"
+  # Lead 4: the CQL multiplier, ten times faster (CODAC's rate is 3e-4).
+  [alpha-lr-3e-3]="lodac.cql_alpha_lr=0.003"
+  # Lead 4: a fixed CQL weight 1 instead of the Lagrange form (the quick preset's setting).
+  [cql-fixed-1]="lodac.cql_lagrange=false lodac.cql_weight=1.0"
+)
+ABLATIONS=${ABLATIONS:-"soft-backup alpha-lr-3e-3 cql-fixed-1"}
+
+run() {
+  local name=$1 sets=()
+  for kv in ${SETTINGS[$name]:?unknown ablation $name}; do sets+=(--set "$kv"); done
+  local env=()
+  [[ -n "$PARALLEL" ]] && env=(RAYON_NUM_THREADS=1)
+  env "${env[@]}" "$LODAC" pipeline --task walker_walk --dataset-dir "$data" --algo lodac \
+    --preset cpu --set run.seed="$SEED" "${sets[@]}" \
+    --record "$LOGS/medium-seed$SEED-lodac-$name.json" >> "$LOGS/medium-seed$SEED-lodac-$name.log" 2>&1
+}
+
+for name in $ABLATIONS; do
+  if [[ -n "$PARALLEL" ]]; then run "$name" & else run "$name"; fi
+done
+wait
