@@ -53,15 +53,15 @@ pub struct ComboNets {
 }
 
 impl ComboNets {
-    /// Build for `obs_dim` latent features and `action_dim` actions: actor, then `q1`, `q2`
+    /// Build for `feat_dim` latent features and `action_dim` actions: actor, then `q1`, `q2`
     /// (parameters from the backend generator; wrap in [`lodac_nn::seeded`]). The target critics start
     /// as copies.
-    pub fn new(config: &ComboConfig, obs_dim: usize, action_dim: usize, device: &Device) -> Self {
-        let actor = TanhGaussianConfig::new(obs_dim, config.actor_hidden.clone(), action_dim)
+    pub fn new(config: &ComboConfig, feat_dim: usize, action_dim: usize, device: &Device) -> Self {
+        let actor = TanhGaussianConfig::new(feat_dim, config.actor_hidden.clone(), action_dim)
             .with_log_std_bounds(config.log_std_min, config.log_std_max)
             .init(device);
         let critic =
-            TwinQConfig::new(obs_dim, action_dim, config.critic_hidden.clone()).init(device);
+            TwinQConfig::new(feat_dim, action_dim, config.critic_hidden.clone()).init(device);
         let target_critic = target_network(&critic);
         Self {
             actor,

@@ -35,11 +35,11 @@ pub struct DeterministicActor {
 }
 
 impl DeterministicActor {
-    /// An ELU MLP `obs_dim -> hidden.. -> action_dim` with PyTorch-default initialisation (drawn now,
+    /// An ELU MLP `feat_dim -> hidden.. -> action_dim` with PyTorch-default initialisation (drawn now,
     /// from the backend generator: wrap in [`lodac_nn::seeded`]).
-    pub fn new(obs_dim: usize, hidden: &[usize], action_dim: usize, device: &Device) -> Self {
+    pub fn new(feat_dim: usize, hidden: &[usize], action_dim: usize, device: &Device) -> Self {
         Self {
-            net: MlpConfig::new(obs_dim, hidden.to_vec(), action_dim)
+            net: MlpConfig::new(feat_dim, hidden.to_vec(), action_dim)
                 .with_activation(Activation::Elu)
                 .init(device),
         }
@@ -48,10 +48,10 @@ impl DeterministicActor {
     /// The action in `(-1, 1)^A`.
     ///
     /// # Shapes
-    /// - `obs`: `[batch, obs_dim]`
+    /// - `feat`: `[batch, feat_dim]`
     /// - returns: `[batch, |A|]`
-    pub fn forward(&self, obs: Tensor<2>) -> Tensor<2> {
-        self.net.forward(obs).tanh()
+    pub fn forward(&self, feat: Tensor<2>) -> Tensor<2> {
+        self.net.forward(feat).tanh()
     }
 
     /// `|A|`.
@@ -72,14 +72,14 @@ pub struct LompoNets {
 }
 
 impl LompoNets {
-    /// Build for `obs_dim` latent features and `action_dim` actions: actor first, then `q1`, `q2`
+    /// Build for `feat_dim` latent features and `action_dim` actions: actor first, then `q1`, `q2`
     /// (parameters from the backend generator; wrap in [`lodac_nn::seeded`]). The target critics start
     /// as copies of the online critics: LOMPO deep-copies its critics before their layers exist, so its
     /// targets start from *independent* random weights (ANCHORS.md sections 1.4 and 7.8); that is a bug,
     /// not repeated here.
-    pub fn new(config: &LompoConfig, obs_dim: usize, action_dim: usize, device: &Device) -> Self {
-        let actor = DeterministicActor::new(obs_dim, &config.actor_hidden, action_dim, device);
-        let mut twin = TwinQConfig::new(obs_dim, action_dim, config.critic_hidden.clone());
+    pub fn new(config: &LompoConfig, feat_dim: usize, action_dim: usize, device: &Device) -> Self {
+        let actor = DeterministicActor::new(feat_dim, &config.actor_hidden, action_dim, device);
+        let mut twin = TwinQConfig::new(feat_dim, action_dim, config.critic_hidden.clone());
         twin.activation = Activation::Elu;
         let critic = twin.init(device);
         let target_critic = target_network(&critic);

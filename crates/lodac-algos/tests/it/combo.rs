@@ -134,11 +134,11 @@ fn tiny() -> ComboConfig {
     }
 }
 
-fn learner(config: &ComboConfig, seed: u64, obs: usize, act: usize) -> ComboLearner {
+fn learner(config: &ComboConfig, seed: u64, feat_dim: usize, act: usize) -> ComboLearner {
     let _g = rng_lock();
     ComboLearner::new(
         config,
-        obs,
+        feat_dim,
         act,
         &SeedTree::new(seed).child("combo"),
         &default_device(),

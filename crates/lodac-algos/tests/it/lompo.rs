@@ -84,11 +84,11 @@ fn tiny() -> LompoConfig {
     }
 }
 
-fn learner(config: &LompoConfig, seed: u64, obs: usize, act: usize) -> LompoLearner {
+fn learner(config: &LompoConfig, seed: u64, feat_dim: usize, act: usize) -> LompoLearner {
     let _g = rng_lock();
     LompoLearner::new(
         config,
-        obs,
+        feat_dim,
         act,
         &SeedTree::new(seed).child("lompo"),
         &default_device(),
