@@ -90,6 +90,16 @@ pub fn scalar(t: &Tensor<1>) -> f32 {
     t.clone().into_scalar::<f32>()
 }
 
+/// The mean over the twin critics of one quantity read back per critic: `(q1 + q2) / 2` in f32.
+///
+/// Every algorithm logs one `critic_loss` and one `q_mean` (docs/metrics.md), whether its critics'
+/// values arrive as one stacked tensor or one scalar per critic; those read per critic are merged
+/// here, on the host, so that each tag is the same f32 expression of the same host values in every
+/// algorithm (and in the PyTorch peers, `bench/peer/common.py::twin_mean`).
+pub fn twin_mean(q1: f32, q2: f32) -> f32 {
+    (q1 + q2) / 2.0
+}
+
 /// The return quantiles of both critics of `critic` at `M` actions per row and fractions shared by
 /// all rows (LODAC's and LODAC-O's `quantiles`, for tests and diagnostics).
 ///

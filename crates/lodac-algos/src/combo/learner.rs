@@ -8,8 +8,7 @@ use super::config::ComboConfig;
 use super::update::{ComboNets, ComboStep, update};
 use crate::agent::Metric;
 use crate::learner::{Algorithm, Learner, UpdateInput, optimizer_set};
-use crate::shared::sample_tanh_gaussian;
-use crate::shared::scalar;
+use crate::shared::{sample_tanh_gaussian, scalar, twin_mean};
 
 /// COMBO's learning state: networks, target critics, temperature, three Adam optimizers (PyTorch
 /// defaults, no clipping, as both re-implementations), the update stream (target actions, CQL samples,
@@ -92,23 +91,29 @@ impl Algorithm for Combo {
             rng,
             &self.step,
         );
+        // One name per quantity across the algorithms (docs/metrics.md): the twin critics' losses
+        // and values are logged as their mean.
         vec![
-            ("losses/qf1", scalar(&m.qf1_loss)),
-            ("losses/qf2", scalar(&m.qf2_loss)),
-            ("losses/qf1_values", scalar(&m.qf1_value)),
-            ("losses/qf2_values", scalar(&m.qf2_value)),
-            ("losses/q_real", scalar(&m.q_real)),
-            ("losses/q_synthetic", scalar(&m.q_synthetic)),
-            ("losses/cql_lse", scalar(&m.cql_lse)),
-            ("losses/cql_gap", scalar(&m.cql_gap)),
-            ("losses/cql_penalty", scalar(&m.cql_penalty)),
-            ("losses/critic", scalar(&m.critic_loss)),
-            ("losses/actor", scalar(&m.actor_loss)),
-            ("losses/alpha", scalar(&m.alpha_loss)),
-            ("charts/alpha", scalar(&m.alpha)),
-            ("charts/entropy", scalar(&m.entropy)),
-            ("losses/critic_grad_norm", m.critic_grad_norm.to_f32()),
-            ("losses/actor_grad_norm", m.actor_grad_norm.to_f32()),
+            (
+                "critic_loss",
+                twin_mean(scalar(&m.qf1_loss), scalar(&m.qf2_loss)),
+            ),
+            (
+                "q_mean",
+                twin_mean(scalar(&m.qf1_value), scalar(&m.qf2_value)),
+            ),
+            ("q_real", scalar(&m.q_real)),
+            ("q_synthetic", scalar(&m.q_synthetic)),
+            ("cql_lse", scalar(&m.cql_lse)),
+            ("cql_gap", scalar(&m.cql_gap)),
+            ("cql_penalty", scalar(&m.cql_penalty)),
+            ("critic_total_loss", scalar(&m.critic_loss)),
+            ("actor_loss", scalar(&m.actor_loss)),
+            ("temperature_loss", scalar(&m.alpha_loss)),
+            ("temperature", scalar(&m.alpha)),
+            ("entropy", scalar(&m.entropy)),
+            ("critic_grad_norm", m.critic_grad_norm.to_f32()),
+            ("actor_grad_norm", m.actor_grad_norm.to_f32()),
         ]
     }
 

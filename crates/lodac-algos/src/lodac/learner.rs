@@ -84,7 +84,7 @@ impl Algorithm for Lodac {
         let batch = &step.batch;
         let c = update_critic(nets, opt, batch, rng, cfg);
         let a = update_actor(nets, opt, batch, rng, cfg);
-        let alpha_loss = if cfg.autotune_alpha {
+        let temperature_loss = if cfg.autotune_alpha {
             update_temperature(nets, opt, a.log_prob.clone(), self.target_entropy)
         } else {
             0.0
@@ -102,7 +102,7 @@ impl Algorithm for Lodac {
             ("entropy", a.entropy),
             ("risk_value", a.risk_value),
             ("actor_grad_norm", a.grad_norm),
-            ("alpha_loss", alpha_loss),
+            ("temperature_loss", temperature_loss),
             ("temperature", nets.temperature.alpha().into_scalar::<f32>()),
         ]
     }

@@ -84,7 +84,7 @@ impl Algorithm for LodacO {
             ("critic_loss", c.critic_loss),
             ("q_mean", c.q_mean),
             ("q_spread", c.q_spread),
-            ("target_mean", c.target_mean),
+            ("q_target", c.q_target),
             ("critic_grad_norm", c.grad_norm),
         ];
         if step.index.is_multiple_of(cfg.policy_delay) {

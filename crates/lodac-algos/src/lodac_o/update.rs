@@ -43,7 +43,7 @@ pub struct CriticMetrics {
     /// Mean over critics and rows of the largest minus the smallest quantile at the data action.
     pub q_spread: f32,
     /// Mean TD target.
-    pub target_mean: f32,
+    pub q_target: f32,
     /// Global gradient norm of the critic step.
     pub grad_norm: f32,
 }
@@ -168,15 +168,14 @@ pub fn update_critic(
     let spread = q_host.clone().max_dim(2) - q_host.clone().min_dim(2);
     // Read before the step consumes the graph.
     let critic_loss = read(losses.clone().detach().mean());
-    let (q_mean, q_spread, target_mean) =
-        (read(q_host.mean()), read(spread.mean()), read(y.mean()));
+    let (q_mean, q_spread, q_target) = (read(q_host.mean()), read(spread.mean()), read(y.mean()));
     let (critic, norm) = opt.critic.step(nets.critic.clone(), losses.sum());
     nets.critic = critic;
     CriticMetrics {
         critic_loss,
         q_mean,
         q_spread,
-        target_mean,
+        q_target,
         grad_norm: norm.to_f32(),
     }
 }

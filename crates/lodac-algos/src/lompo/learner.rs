@@ -8,7 +8,7 @@ use super::config::LompoConfig;
 use super::update::{LompoNets, update};
 use crate::agent::Metric;
 use crate::learner::{Algorithm, Learner, UpdateInput, optimizer_set};
-use crate::shared::scalar;
+use crate::shared::{scalar, twin_mean};
 
 /// LOMPO's learning state: networks, target critics, two Adam optimizers (global-norm clip), the
 /// update stream (unused by LOMPO's deterministic updates but kept so every agent's checkpoint has
@@ -93,17 +93,23 @@ impl Algorithm for Lompo {
             self.config.gamma as f32,
             self.config.tau,
         );
+        // One name per quantity across the algorithms (docs/metrics.md): the twin critics' losses
+        // and values are logged as their mean.
         vec![
-            ("losses/qf1", scalar(&m.qf1_loss)),
-            ("losses/qf2", scalar(&m.qf2_loss)),
-            ("losses/qf1_values", scalar(&m.qf1_value)),
-            ("losses/qf2_values", scalar(&m.qf2_value)),
-            ("losses/q_target", scalar(&m.q_target)),
-            ("losses/q_real", scalar(&m.q_real)),
-            ("losses/q_synthetic", scalar(&m.q_synthetic)),
-            ("losses/actor", scalar(&m.actor_loss)),
-            ("losses/critic_grad_norm", m.critic_grad_norm.to_f32()),
-            ("losses/actor_grad_norm", m.actor_grad_norm.to_f32()),
+            (
+                "critic_loss",
+                twin_mean(scalar(&m.qf1_loss), scalar(&m.qf2_loss)),
+            ),
+            (
+                "q_mean",
+                twin_mean(scalar(&m.qf1_value), scalar(&m.qf2_value)),
+            ),
+            ("q_target", scalar(&m.q_target)),
+            ("q_real", scalar(&m.q_real)),
+            ("q_synthetic", scalar(&m.q_synthetic)),
+            ("actor_loss", scalar(&m.actor_loss)),
+            ("critic_grad_norm", m.critic_grad_norm.to_f32()),
+            ("actor_grad_norm", m.actor_grad_norm.to_f32()),
         ]
     }
 

@@ -298,11 +298,13 @@ fn same_seed_gives_identical_metrics_and_another_seed_does_not() {
         |seed| learner(&small(), seed, 3, 1),
         13,
         &[
-            "losses/qf1",
-            "losses/q_real",
-            "losses/q_synthetic",
-            "losses/actor",
-            "losses/critic_grad_norm",
+            "critic_loss",
+            "q_mean",
+            "q_target",
+            "q_real",
+            "q_synthetic",
+            "actor_loss",
+            "critic_grad_norm",
         ],
     );
 }
