@@ -5,7 +5,7 @@
 use anyhow::Context;
 use clap::{Args, Subcommand};
 use lodac_algos::MetricSink;
-use lodac_algos::sac::{TrainOptions, train};
+use lodac_algos::sac::{EPISODE_RETURN_TAG, TrainOptions, train};
 use lodac_core::SeedTree;
 use lodac_log::run_dir::RunDir;
 use lodac_log::{Metrics, Progress};
@@ -56,7 +56,7 @@ struct Sink {
 impl MetricSink for Sink {
     fn scalar(&mut self, tag: &str, step: u64, value: f64) -> anyhow::Result<()> {
         self.metrics.scalar(tag, step, value)?;
-        if tag == "charts/episodic_return" && self.last_eval.is_empty() {
+        if tag == EPISODE_RETURN_TAG && self.last_eval.is_empty() {
             self.progress
                 .set_message(format!("episode return {value:.1}"));
         }

@@ -411,7 +411,7 @@ fn log_metrics(metrics: &mut Metrics, step: u64, m: &WmMetrics, rate: f64) -> an
             ("world_model/kl", f64::from(m.kl)),
             ("world_model/kl_loss", f64::from(m.kl_loss)),
             ("world_model/grad_norm", f64::from(m.grad_norm)),
-            ("charts/steps_per_sec", rate),
+            ("speed/updates_per_sec", rate),
         ],
     )?;
     Ok(())

@@ -73,14 +73,17 @@ fn behaviour_train_writes_a_run_directory_and_resumes() {
     );
     let csv = std::fs::read_to_string(run.join("metrics.csv")).expect("csv");
     for tag in [
-        "charts/episodic_return",
-        "losses/qf1",
-        "losses/actor",
-        "losses/alpha",
-        "charts/alpha",
+        "episode/return",
+        "episode/length",
+        "train/critic_loss",
+        "train/q_mean",
+        "train/actor_loss",
+        "train/temperature_loss",
+        "train/temperature",
+        "train/entropy",
         "eval/return_mean",
-        "charts/sps",
-        "charts/updates_per_sec",
+        "speed/env_steps_per_sec",
+        "speed/updates_per_sec",
     ] {
         assert!(csv.lines().next().expect("header").contains(tag), "{tag}");
     }

@@ -302,8 +302,8 @@ fn safetensors_content(bytes: &[u8], path: &Path, root: &Path) -> Vec<u8> {
     out
 }
 
-/// `metrics.csv` without its throughput columns (`charts/sps`, `*_per_sec`: the only wall-clock
-/// values in it).
+/// `metrics.csv` without its throughput columns (`speed/*_per_sec`, the only wall-clock values in
+/// it).
 fn without_wall_clock(csv: &[u8]) -> Vec<u8> {
     let text = String::from_utf8_lossy(csv);
     let mut lines = text.lines();
@@ -312,7 +312,7 @@ fn without_wall_clock(csv: &[u8]) -> Vec<u8> {
     };
     let keep: Vec<bool> = header
         .split(',')
-        .map(|c| !(c.ends_with("_per_sec") || c == "charts/sps"))
+        .map(|c| !c.ends_with("_per_sec"))
         .collect();
     let pick = |line: &str| -> String {
         line.split(',')
@@ -337,7 +337,7 @@ fn jsonl_without_wall_clock(jsonl: &[u8], path: &Path) -> Vec<u8> {
         let v: serde_json::Value = serde_json::from_str(line)
             .unwrap_or_else(|e| panic!("{}: a line is not JSON ({e}): {line}", path.display()));
         let tag = v["tag"].as_str().unwrap_or("");
-        if tag.ends_with("_per_sec") || tag == "charts/sps" {
+        if tag.ends_with("_per_sec") {
             continue;
         }
         out.push_str(&format!("{} {tag} {}\n", v["step"], v["value"]));

@@ -7,7 +7,7 @@ use common::{debug_world_model_args, lodac, make_random_dataset, ok, stderr, std
 
 use std::path::Path;
 
-/// The loss columns of metrics.csv (steps/s depends on the wall clock and is left out).
+/// The loss columns of metrics.csv (updates/s depends on the wall clock and is left out).
 fn losses(dir: &Path) -> Vec<String> {
     let text = std::fs::read_to_string(dir.join("metrics.csv")).expect("metrics.csv");
     let mut lines = text.lines();
@@ -15,7 +15,7 @@ fn losses(dir: &Path) -> Vec<String> {
     let keep: Vec<usize> = header
         .iter()
         .enumerate()
-        .filter(|(_, h)| !h.contains("steps_per_sec"))
+        .filter(|(_, h)| !h.ends_with("_per_sec"))
         .map(|(i, _)| i)
         .collect();
     lines
@@ -30,12 +30,12 @@ fn losses(dir: &Path) -> Vec<String> {
 }
 
 /// `(step, tag, value)` of every line of metrics.jsonl but the wall-clock ones (the wall time and
-/// `steps_per_sec`).
+/// `speed/updates_per_sec`).
 fn jsonl_values(dir: &Path) -> Vec<(u64, String, String)> {
     let text = std::fs::read_to_string(dir.join("metrics.jsonl")).expect("metrics.jsonl");
     text.lines()
         .map(|l| serde_json::from_str::<serde_json::Value>(l).expect("a JSON line"))
-        .filter(|v| !v["tag"].as_str().unwrap_or("").contains("steps_per_sec"))
+        .filter(|v| !v["tag"].as_str().unwrap_or("").ends_with("_per_sec"))
         .map(|v| {
             (
                 v["step"].as_u64().expect("step"),

@@ -20,7 +20,8 @@ pub use config::SacConfig;
 pub use learner::{SacLearner, UpdateMetrics, load_policy, policy_action};
 pub use run::{ReplayPart, SacRun, select_expert, select_medium, select_replay};
 pub use train::{
-    EpisodeFile, PolicyIndex, PolicyIndexEntry, ResumeState, TrainOptions, TrainSummary, train,
+    EPISODE_RETURN_TAG, EpisodeFile, OLD_EPISODE_RETURN_TAG, PolicyIndex, PolicyIndexEntry,
+    ResumeState, TrainOptions, TrainSummary, train,
 };
 pub use update::{
     ActorMetrics, CriticMetrics, SacNets, update_actor, update_critic, update_temperature,

@@ -11,48 +11,62 @@ use rand::rngs::ChaCha8Rng;
 
 use super::config::SacConfig;
 use super::update::{SacNets, update_actor, update_critic, update_temperature};
-use crate::shared::{Batch, scalar};
+use crate::shared::{Batch, scalar, twin_mean};
 use lodac_data::ReplayBuffer;
 
-/// Host values of one gradient update (for logging and the NaN check).
+/// Host values of one gradient update (for logging and the NaN check), one per critic where SAC
+/// has two.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct UpdateMetrics {
-    /// Critic 1 loss (`losses/qf1`).
+    /// Critic 1 loss (half of `critic_loss`).
     pub qf1_loss: f32,
-    /// Critic 2 loss (`losses/qf2`).
+    /// Critic 2 loss (the other half of `critic_loss`).
     pub qf2_loss: f32,
-    /// Mean `Q_1(s, a)` of the batch (`losses/qf1_values`).
+    /// Mean `Q_1(s, a)` of the batch (half of `q_mean`).
     pub qf1_value: f32,
-    /// Mean `Q_2(s, a)` of the batch (`losses/qf2_values`).
+    /// Mean `Q_2(s, a)` of the batch (the other half of `q_mean`).
     pub qf2_value: f32,
-    /// Actor loss (`losses/actor`).
+    /// Actor loss (`actor_loss`).
     pub actor_loss: f32,
-    /// Temperature loss (`losses/alpha`; 0 without autotune).
+    /// Temperature loss (`temperature_loss`; 0 without autotune).
     pub alpha_loss: f32,
-    /// Temperature after the update (`charts/alpha`).
+    /// Temperature after the update (`temperature`).
     pub alpha: f32,
-    /// Entropy estimate `-mean(log pi)` (`charts/entropy`).
+    /// Entropy estimate `-mean(log pi)` (`entropy`).
     pub entropy: f32,
 }
 
 impl UpdateMetrics {
-    /// `(tag, value)` pairs with CleanRL's tag names.
-    pub fn tagged(&self) -> [(&'static str, f32); 8] {
+    /// `(name, value)` pairs in the vocabulary of every algorithm (docs/metrics.md), logged as
+    /// `train/<name>`: the twin critics' losses and values as their mean.
+    pub fn tagged(&self) -> [(&'static str, f32); 6] {
         [
-            ("losses/qf1", self.qf1_loss),
-            ("losses/qf2", self.qf2_loss),
-            ("losses/qf1_values", self.qf1_value),
-            ("losses/qf2_values", self.qf2_value),
-            ("losses/actor", self.actor_loss),
-            ("losses/alpha", self.alpha_loss),
-            ("charts/alpha", self.alpha),
-            ("charts/entropy", self.entropy),
+            ("critic_loss", twin_mean(self.qf1_loss, self.qf2_loss)),
+            ("q_mean", twin_mean(self.qf1_value, self.qf2_value)),
+            ("actor_loss", self.actor_loss),
+            ("temperature_loss", self.alpha_loss),
+            ("temperature", self.alpha),
+            ("entropy", self.entropy),
         ]
     }
 
-    /// The first non-finite value, by tag.
+    /// The first non-finite value, named by the tag it is logged in (and the critic, for the two
+    /// halves of a mean). Each critic's own value is checked, not their mean (infinite when the sum
+    /// of two finite values overflows), so that a run stops at the same update as when each critic
+    /// had a tag of its own.
     pub fn first_non_finite(&self) -> Option<(&'static str, f32)> {
-        self.tagged().into_iter().find(|(_, v)| !v.is_finite())
+        [
+            ("train/critic_loss (critic 1)", self.qf1_loss),
+            ("train/critic_loss (critic 2)", self.qf2_loss),
+            ("train/q_mean (critic 1)", self.qf1_value),
+            ("train/q_mean (critic 2)", self.qf2_value),
+            ("train/actor_loss", self.actor_loss),
+            ("train/temperature_loss", self.alpha_loss),
+            ("train/temperature", self.alpha),
+            ("train/entropy", self.entropy),
+        ]
+        .into_iter()
+        .find(|(_, v)| !v.is_finite())
     }
 }
 

@@ -50,6 +50,14 @@ use super::learner::{SacLearner, policy_action};
 use crate::shared::MetricSink;
 use lodac_data::ReplayBuffer;
 
+/// The tag of each finished training episode's return (docs/metrics.md).
+pub const EPISODE_RETURN_TAG: &str = "episode/return";
+
+/// What [`EPISODE_RETURN_TAG`] was called before every algorithm logged one vocabulary (CleanRL's
+/// name). A run directory written then keeps it in its metrics before the resume point, so whatever
+/// reads episode returns back accepts both.
+pub const OLD_EPISODE_RETURN_TAG: &str = "charts/episodic_return";
+
 /// What to train.
 #[derive(Clone, Debug)]
 pub struct TrainOptions {
@@ -375,8 +383,8 @@ pub fn train(
         buffer.push(&obs, &action, s.reward, &s.obs.state, s.terminated);
         if s.done() {
             let f = &episode.file;
-            sink.scalar("charts/episodic_return", step, f.episode_return)?;
-            sink.scalar("charts/episodic_length", step, f.actions.len() as f64)?;
+            sink.scalar(EPISODE_RETURN_TAG, step, f.episode_return)?;
+            sink.scalar("episode/length", step, f.actions.len() as f64)?;
             write_json(&ep_dir.join(format!("train-{:06}.json", episode.index)), f)?;
             episodes += 1;
             episode = Episode::start(&options.env, seeds, episode.index + 1, step + 1)?;
@@ -398,14 +406,18 @@ pub fn train(
         }
         if step % sac.log_every == 0 {
             if let Some(m) = last {
-                for (tag, v) in m.tagged() {
-                    sink.scalar(tag, step, v as f64)?;
+                for (name, v) in m.tagged() {
+                    sink.scalar(&format!("train/{name}"), step, v as f64)?;
                 }
             }
             let secs = timer.0.elapsed().as_secs_f64().max(1e-9);
-            sink.scalar("charts/sps", step, (step - timer.1) as f64 / secs)?;
             sink.scalar(
-                "charts/updates_per_sec",
+                "speed/env_steps_per_sec",
+                step,
+                (step - timer.1) as f64 / secs,
+            )?;
+            sink.scalar(
+                "speed/updates_per_sec",
                 step,
                 (learner.updates() - timer.2) as f64 / secs,
             )?;

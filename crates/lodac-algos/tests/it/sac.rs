@@ -54,7 +54,7 @@ fn run(dir: &Path, sac: SacConfig, total: u64, resume: bool, seed: u64) -> (Trai
 /// Metrics that do not depend on wall-clock time.
 fn deterministic(log: &Log) -> Log {
     log.iter()
-        .filter(|(t, _, _)| t != "charts/sps" && t != "charts/updates_per_sec")
+        .filter(|(t, _, _)| !t.ends_with("_per_sec"))
         .cloned()
         .collect()
 }
@@ -114,7 +114,7 @@ fn learns_point_mass_risky_beyond_a_random_policy() {
         final_eval > random_mean + 15.0,
         "SAC {final_eval:.1} vs random {random_mean:.1}"
     );
-    assert!(log.iter().any(|(t, _, _)| t == "losses/qf1"));
+    assert!(log.iter().any(|(t, _, _)| t == "train/critic_loss"));
     assert_eq!(summary.updates, 2500);
 }
 
@@ -220,7 +220,7 @@ fn divergence_stops_with_an_error_naming_the_loss_and_step() {
     )
     .expect_err("diverges");
     let text = err.to_string();
-    assert!(text.contains("SAC diverged: losses/"), "{text}");
+    assert!(text.contains("SAC diverged: train/"), "{text}");
     assert!(text.contains(" at step "), "{text}");
     assert!(text.contains("policy-00000100.safetensors"), "{text}");
 }
