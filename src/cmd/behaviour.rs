@@ -2,11 +2,14 @@
 //! datasets (DESIGN.md section 5). The algorithm is `lodac_algos::sac`; this command only sets up the
 //! run directory, metrics and progress around it.
 
+use std::path::Path;
+
 use anyhow::Context;
 use clap::{Args, Subcommand};
 use lodac_algos::MetricSink;
-use lodac_algos::sac::{EPISODE_RETURN_TAG, TrainOptions, train};
+use lodac_algos::sac::{EPISODE_RETURN_TAG, OLD_EPISODE_RETURN_TAG, TrainOptions, train};
 use lodac_core::SeedTree;
+use lodac_log::jsonl::{JSONL_FILE, last_value};
 use lodac_log::run_dir::RunDir;
 use lodac_log::{Metrics, Progress};
 
@@ -57,8 +60,7 @@ impl MetricSink for Sink {
     fn scalar(&mut self, tag: &str, step: u64, value: f64) -> anyhow::Result<()> {
         self.metrics.scalar(tag, step, value)?;
         if tag == EPISODE_RETURN_TAG && self.last_eval.is_empty() {
-            self.progress
-                .set_message(format!("episode return {value:.1}"));
+            self.progress.set_message(episode_message(value));
         }
         Ok(())
     }
@@ -72,6 +74,20 @@ impl MetricSink for Sink {
             self.progress.set_message(m.to_string());
         }
     }
+}
+
+fn episode_message(episode_return: f64) -> String {
+    format!("episode return {episode_return:.1}")
+}
+
+/// The return of the last training episode in the run's `metrics.jsonl` (after a resume, the lines
+/// up to the checkpoint), under its tag or the one used before the shared vocabulary of
+/// docs/metrics.md: a run written then, resumed by this binary, has only the old tag there.
+fn last_episode_return(run: &Path) -> anyhow::Result<Option<f64>> {
+    let path = run.join(JSONL_FILE);
+    let last = last_value(&path, &[EPISODE_RETURN_TAG, OLD_EPISODE_RETURN_TAG])
+        .with_context(|| format!("reading the last episode return from {}", path.display()))?;
+    Ok(last.map(|(_, value)| value))
 }
 
 pub fn train_command(mut args: TrainArgs) -> anyhow::Result<()> {
@@ -122,6 +138,15 @@ pub fn train_command(mut args: TrainArgs) -> anyhow::Result<()> {
         progress: Progress::new(args.steps, format!("sac {}", args.task)),
         last_eval: String::new(),
     };
+    if resume {
+        // Until its first episode ends, a resumed run shows the last one before the checkpoint. Only
+        // the progress message depends on it, so an unreadable file is a warning, not a failure.
+        match last_episode_return(run_dir.path()) {
+            Ok(Some(value)) => sink.progress.set_message(episode_message(value)),
+            Ok(None) => {}
+            Err(e) => tracing::warn!("{e:#}"),
+        }
+    }
     let device = lodac_nn::default_device();
     let result = train(&options, &sac_seeds, &device, &mut sink);
     sink.progress.finish();
@@ -143,4 +168,44 @@ pub fn train_command(mut args: TrainArgs) -> anyhow::Result<()> {
         dir.display()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A run directory's metrics as `lodac behaviour train` wrote them before the shared vocabulary
+    /// of docs/metrics.md: lines of steps 9500 and 10000 of a walker_walk SAC run (CleanRL's tags,
+    /// `charts/episodic_return` among them).
+    const OLD_RUN: &str = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/sac-run-old-tags"
+    );
+
+    #[test]
+    fn the_last_episode_return_is_read_from_a_run_written_before_the_vocabulary() {
+        let old = Path::new(OLD_RUN);
+        let text = std::fs::read_to_string(old.join(JSONL_FILE)).expect("fixture");
+        assert!(
+            !text.contains(EPISODE_RETURN_TAG),
+            "the fixture has the old tags only"
+        );
+        assert_eq!(
+            last_episode_return(old).expect("read"),
+            Some(33.88868901692331)
+        );
+
+        // Resumed by this binary: the old tag before the resume point, the new one after it.
+        let dir = tempfile::tempdir().expect("tempdir");
+        let resumed = format!(
+            "{text}{{\"step\":10500,\"tag\":\"{EPISODE_RETURN_TAG}\",\"value\":40.5,\"wall_time\":1.0}}\n\
+             {{\"step\":10500,\"tag\":\"train/critic_loss\",\"value\":0.5,\"wall_time\":1.0}}\n"
+        );
+        std::fs::write(dir.path().join(JSONL_FILE), resumed).expect("write");
+        assert_eq!(last_episode_return(dir.path()).expect("read"), Some(40.5));
+
+        // A run without any episode yet (or without the file) has none.
+        let empty = tempfile::tempdir().expect("tempdir");
+        assert_eq!(last_episode_return(empty.path()).expect("read"), None);
+    }
 }

@@ -17,6 +17,10 @@ fn text(out: &Output) -> String {
 }
 
 fn train(dir: &Path, extra: &[&str]) -> Output {
+    train_steps(dir, "300", extra)
+}
+
+fn train_steps(dir: &Path, steps: &str, extra: &[&str]) -> Output {
     let dir = dir.to_str().expect("utf-8 path");
     let mut args = vec![
         "-q",
@@ -25,7 +29,7 @@ fn train(dir: &Path, extra: &[&str]) -> Output {
         "--task",
         "point_mass_risky",
         "--steps",
-        "300",
+        steps,
         "--preset",
         "debug",
         "--set",
@@ -109,4 +113,88 @@ fn behaviour_train_writes_a_run_directory_and_resumes() {
     // --force starts over.
     let out = train(&run, &["--force"]);
     assert!(out.status.success(), "{}", text(&out));
+}
+
+/// The tags `lodac behaviour train` wrote before the vocabulary of docs/metrics.md, by their names
+/// now (the twin critics' two tags each, merged now, are stood in for by the first).
+const OLD_TAGS: [(&str, &str); 10] = [
+    ("episode/return", "charts/episodic_return"),
+    ("episode/length", "charts/episodic_length"),
+    ("train/critic_loss", "losses/qf1"),
+    ("train/q_mean", "losses/qf1_values"),
+    ("train/actor_loss", "losses/actor"),
+    ("train/temperature_loss", "losses/alpha"),
+    ("train/temperature", "charts/alpha"),
+    ("train/entropy", "charts/entropy"),
+    ("speed/env_steps_per_sec", "charts/sps"),
+    ("speed/updates_per_sec", "charts/updates_per_sec"),
+];
+
+fn old_name(tag: &str) -> &str {
+    OLD_TAGS
+        .iter()
+        .find(|(new, _)| *new == tag)
+        .map_or(tag, |(_, old)| old)
+}
+
+/// `(step, tag)` of every line of a run's metrics.jsonl.
+fn jsonl_tags(run: &Path) -> Vec<(u64, String)> {
+    std::fs::read_to_string(run.join("metrics.jsonl"))
+        .expect("metrics.jsonl")
+        .lines()
+        .map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).expect("a JSON line");
+            (
+                v["step"].as_u64().expect("step"),
+                v["tag"].as_str().expect("tag").to_string(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn a_run_written_with_the_old_tags_resumes_and_keeps_them_before_the_checkpoint() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let run = tmp.path().join("run");
+    let out = train_steps(&run, "200", &[]);
+    assert!(out.status.success(), "{}", text(&out));
+
+    // Make it a run of a binary from before the rename: every tag back to its old name.
+    let jsonl = run.join("metrics.jsonl");
+    let old: String = std::fs::read_to_string(&jsonl)
+        .expect("jsonl")
+        .lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).expect("a JSON line");
+            let tag = old_name(v["tag"].as_str().expect("tag")).to_string();
+            v["tag"] = tag.into();
+            format!("{v}\n")
+        })
+        .collect();
+    std::fs::write(&jsonl, old).expect("write jsonl");
+    let csv_path = run.join("metrics.csv");
+    let csv = std::fs::read_to_string(&csv_path).expect("csv");
+    let (header, rows) = csv.split_once('\n').expect("a header");
+    let header: Vec<&str> = header.split(',').map(old_name).collect();
+    std::fs::write(&csv_path, format!("{}\n{rows}", header.join(","))).expect("write csv");
+
+    let out = train_steps(&run, "300", &["--resume"]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains("(100 this run"), "{}", text(&out));
+    let tags = jsonl_tags(&run);
+    let is_new = |tag: &str| OLD_TAGS.iter().any(|(new, _)| *new == tag);
+    let is_old = |tag: &str| OLD_TAGS.iter().any(|(_, old)| *old == tag);
+    // The lines up to the checkpoint (step 200) keep the old names, the later ones have the new.
+    assert!(tags.iter().all(|(step, tag)| !is_new(tag) || *step > 200));
+    assert!(tags.iter().all(|(step, tag)| !is_old(tag) || *step <= 200));
+    for (new, old) in [
+        ("episode/return", "charts/episodic_return"),
+        ("train/critic_loss", "losses/qf1"),
+    ] {
+        assert!(tags.iter().any(|(_, t)| t == new), "{new}");
+        assert!(tags.iter().any(|(_, t)| t == old), "{old}");
+    }
+    let header = std::fs::read_to_string(&csv_path).expect("csv");
+    let header: Vec<&str> = header.lines().next().expect("header").split(',').collect();
+    assert!(header.contains(&"charts/episodic_return") && header.contains(&"episode/return"));
 }

@@ -49,6 +49,27 @@ pub fn value_from_json(v: &Value) -> Option<f64> {
     }
 }
 
+/// The step and value of the last line of the `metrics.jsonl` at `path` whose tag is one of `tags`
+/// (`None` when the file is missing or has none). Passing a quantity's old tag beside its current
+/// one reads run directories written before a rename as well as those after, and a resumed old run,
+/// whose lines before the resume point carry the old tag, as either. Lines that do not parse (a torn
+/// last line) are skipped, as [`JsonlSink::truncate_after`] drops them.
+pub fn last_value(path: impl AsRef<Path>, tags: &[&str]) -> Result<Option<(u64, f64)>> {
+    let path = path.as_ref();
+    let text = match fs::read_to_string(path) {
+        Ok(text) => text,
+        Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(LogError::io(path, e)),
+    };
+    Ok(text.lines().rev().find_map(|line| {
+        let v: Value = serde_json::from_str(line).ok()?;
+        if !tags.contains(&v["tag"].as_str()?) {
+            return None;
+        }
+        Some((v["step"].as_u64()?, value_from_json(&v["value"])?))
+    }))
+}
+
 /// The `metrics.jsonl` sink: appends one line per scalar (buffered; see [`JsonlSink::flush`]).
 pub struct JsonlSink {
     path: PathBuf,
@@ -204,6 +225,30 @@ mod tests {
         for l in &got {
             assert!(l["step"].is_u64() && l["wall_time"].is_f64());
         }
+    }
+
+    #[test]
+    fn last_value_takes_the_last_line_of_any_of_the_tags() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join(JSONL_FILE);
+        assert_eq!(last_value(&path, &["a"]).expect("missing file"), None);
+        {
+            let mut sink = JsonlSink::open(&path).expect("open");
+            sink.log(1, "old", 1.0, 0.0).expect("log");
+            sink.log(2, "other", 9.0, 0.0).expect("log");
+            sink.log(3, "new", f64::NAN, 0.0).expect("log");
+            sink.log(4, "new", 4.0, 0.0).expect("log");
+            sink.log(5, "other", 8.0, 0.0).expect("log");
+        }
+        let mut text = fs::read_to_string(&path).expect("read");
+        text.push_str("{\"step\":6,\"tag\":\"new\",\"va");
+        fs::write(&path, text).expect("write");
+        assert_eq!(
+            last_value(&path, &["new", "old"]).expect("read"),
+            Some((4, 4.0))
+        );
+        assert_eq!(last_value(&path, &["old"]).expect("read"), Some((1, 1.0)));
+        assert_eq!(last_value(&path, &["none"]).expect("read"), None);
     }
 
     #[test]
