@@ -3,7 +3,10 @@
 //! actions (another seed does not), a run saved and restored into a fresh agent continues exactly as
 //! the uninterrupted one, and a checkpoint the agent cannot take (another algorithm's, one without
 //! its state blob, its own algorithm's with other network sizes, or one without optimizer state) is
-//! refused with an error that names the reason, leaving the agent as it was.
+//! refused with an error that names the reason, leaving the agent as it was. And every algorithm,
+//! SAC included, logs its updates under the names of docs/metrics.md's table, and only those.
+
+use std::collections::BTreeSet;
 
 use crate::common::{self, FEAT, check_resume_equals_uninterrupted, check_same_seed_same_metrics};
 // The small settings of each algorithm's own tests.
@@ -13,6 +16,7 @@ use crate::lompo::small as lompo;
 
 use lodac_algos::agent::AgentState;
 use lodac_algos::lodac::LodacConfig;
+use lodac_algos::sac::UpdateMetrics;
 use lodac_algos::{
     Algorithm, Combo, ComboConfig, LatentAgent, Learner, Lodac, LodacO, LodacOConfig, Lompo,
     LompoConfig,
@@ -159,4 +163,77 @@ fn every_agent_is_deterministic_resumes_exactly_and_refuses_what_it_cannot_load(
         ..lodac_o()
     };
     contract::<LodacO>(lodac_o(), wide, &mut other);
+}
+
+/// The `train/` tags of docs/metrics.md's table, the one vocabulary of every algorithm's updates.
+fn documented_train_tags() -> BTreeSet<String> {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../docs/metrics.md");
+    let text = std::fs::read_to_string(path).expect("docs/metrics.md");
+    text.lines()
+        .filter_map(|l| l.strip_prefix("| `train/"))
+        .map(|l| l.split('`').next().expect("a tag").to_string())
+        .collect()
+}
+
+/// The names `agent` logs (`train/<name>`) over two updates (LODAC-O steps its actor on the second).
+fn logged_names(agent: &mut dyn LatentAgent) -> BTreeSet<String> {
+    let (real, synthetic) = common::fixed_buffers(13);
+    common::train(
+        agent,
+        &real,
+        &synthetic,
+        2,
+        &mut SeedTree::new(14).child("b").rng(),
+    )
+    .into_iter()
+    .flatten()
+    .map(|(name, _)| name.to_string())
+    .collect()
+}
+
+#[test]
+fn every_algorithm_logs_its_updates_in_the_documented_vocabulary() {
+    let documented = documented_train_tags();
+    let sac = UpdateMetrics {
+        qf1_loss: 1.0,
+        qf2_loss: 2.0,
+        qf1_value: 3.0,
+        qf2_value: 4.0,
+        actor_loss: 0.0,
+        alpha_loss: 0.0,
+        alpha: 0.0,
+        entropy: 0.0,
+    };
+    let logged: Vec<(&str, BTreeSet<String>)> = vec![
+        ("lodac", logged_names(&mut agent::<Lodac>(&lodac(), 1))),
+        ("lompo", logged_names(&mut agent::<Lompo>(&lompo(), 1))),
+        ("combo", logged_names(&mut agent::<Combo>(&combo(), 1))),
+        ("lodac-o", logged_names(&mut agent::<LodacO>(&lodac_o(), 1))),
+        (
+            "sac",
+            sac.tagged().iter().map(|(n, _)| n.to_string()).collect(),
+        ),
+    ];
+    let mut all = BTreeSet::new();
+    for (algo, names) in &logged {
+        for name in names {
+            assert!(
+                !name.contains('/') && *name == name.to_lowercase(),
+                "{algo}: `{name}` is not a flat snake_case name"
+            );
+            assert!(
+                documented.contains(name),
+                "{algo} logs train/{name}, which docs/metrics.md does not list"
+            );
+        }
+        all.extend(names.iter().cloned());
+    }
+    let stale: Vec<&String> = documented.difference(&all).collect();
+    assert!(
+        stale.is_empty(),
+        "docs/metrics.md lists train/ tags nothing logs: {stale:?}"
+    );
+    // The twin critics' values are logged once, as their mean.
+    let tagged: Vec<(&str, f32)> = sac.tagged().to_vec();
+    assert!(tagged.contains(&("critic_loss", 1.5)) && tagged.contains(&("q_mean", 3.5)));
 }
