@@ -72,18 +72,19 @@ def make_step(spec):
         penalty = beta * gap_sum
         critic_total = qf1_loss + qf2_loss + penalty
         q1d, q2d = q1.detach(), q2.detach()
+        # Each critic's loss and value read back, then their mean (docs/metrics.md), as lodac's learner.
         metrics = {
-            "losses/qf1": qf1_loss.item(), "losses/qf2": qf2_loss.item(),
-            "losses/qf1_values": q1d.mean().item(), "losses/qf2_values": q2d.mean().item(),
-            "losses/q_real": ((q1d[:n_real].mean() + q2d[:n_real].mean()) / 2).item(),
-            "losses/q_synthetic": ((q1d[n_real:].mean() + q2d[n_real:].mean()) / 2).item(),
-            "losses/cql_lse": ((lse1.detach() + lse2.detach()) / 2).item(),
-            "losses/cql_gap": (gap_sum.detach() / 2).item(),
-            "losses/cql_penalty": penalty.item(), "losses/critic": critic_total.item(),
+            "critic_loss": common.twin_mean(qf1_loss.item(), qf2_loss.item()),
+            "q_mean": common.twin_mean(q1d.mean().item(), q2d.mean().item()),
+            "q_real": ((q1d[:n_real].mean() + q2d[:n_real].mean()) / 2).item(),
+            "q_synthetic": ((q1d[n_real:].mean() + q2d[n_real:].mean()) / 2).item(),
+            "cql_lse": ((lse1.detach() + lse2.detach()) / 2).item(),
+            "cql_gap": (gap_sum.detach() / 2).item(),
+            "cql_penalty": penalty.item(), "critic_total_loss": critic_total.item(),
         }
         opt_critic.zero_grad()
         critic_total.backward()
-        metrics["losses/critic_grad_norm"] = common.grad_norm(critic.parameters()).item()
+        metrics["critic_grad_norm"] = common.grad_norm(critic.parameters()).item()
         opt_critic.step()
         common.polyak(target, critic, tau)
         # Actor.
@@ -91,13 +92,13 @@ def make_step(spec):
         a_loss = (log_prob * alpha - critic.min_q(batch.obs, a)).mean()
         opt_actor.zero_grad()
         a_loss.backward()
-        metrics["losses/actor_grad_norm"] = common.grad_norm(actor.parameters()).item()
+        metrics["actor_grad_norm"] = common.grad_norm(actor.parameters()).item()
         opt_actor.step()
         log_prob = log_prob.detach()
         alpha_loss = nets.temperature_step(log_prob)
-        metrics.update({"losses/actor": a_loss.item(), "losses/alpha": alpha_loss,
-                        "charts/alpha": log_alpha.detach().exp().item(),
-                        "charts/entropy": -log_prob.mean().item()})
+        metrics.update({"actor_loss": a_loss.item(), "temperature_loss": alpha_loss,
+                        "temperature": log_alpha.detach().exp().item(),
+                        "entropy": -log_prob.mean().item()})
         return metrics
 
     return step

@@ -12,7 +12,7 @@ Everything here mirrors a piece of lodac's Rust code, named in each docstring:
 - ``quantile_huber``, ``fractions``, ``risk_weight``, ``risk_distort`` (neutral, CVaR, Wang, CPW): ``lodac_algos::distributional``,
   ``lodac::fractions`` and ``lodac_core::risk``.
 - ``SacNets``: the networks, temperature and Adams SAC and COMBO share.
-- ``polyak``, ``grad_norm``, ``time_steps``.
+- ``polyak``, ``grad_norm``, ``twin_mean``, ``time_steps``.
 """
 
 import copy
@@ -206,6 +206,12 @@ def grad_norm(params):
     if hasattr(torch.nn.utils, "get_total_norm"):
         return torch.nn.utils.get_total_norm(grads)
     return torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads]))
+
+
+def twin_mean(q1, q2):
+    """``lodac_algos::shared::twin_mean``: one logged value for both twin critics from their two host
+    values, ``(q1 + q2) / 2`` in f32 as the Rust metrics compute it (not in Python's f64)."""
+    return float((np.float32(q1) + np.float32(q2)) / np.float32(2))
 
 
 def _uniform(shape, fan_in):

@@ -176,7 +176,7 @@ def make_step(spec):
             t_loss.backward()
             opt_alpha.step()
         common.polyak(target, critic, tau)
-        metrics["alpha_loss"] = alpha_loss
+        metrics["temperature_loss"] = alpha_loss
         metrics["temperature"] = log_alpha.detach().exp().item()
         return metrics
 

@@ -105,7 +105,7 @@ def make_step(spec):
         losses = common.quantile_huber(q, y, taus.expand(b, n), torch.full((b, n2), 1.0 / n2), kappa)
         qd = q.detach()
         metrics = {"critic_loss": losses.detach().mean().item(), "q_mean": qd.mean().item(),
-                   "q_spread": (qd.max(2).values - qd.min(2).values).mean().item(), "target_mean": y.mean().item()}
+                   "q_spread": (qd.max(2).values - qd.min(2).values).mean().item(), "q_target": y.mean().item()}
         opt_critic.zero_grad()
         losses.sum().backward()
         metrics["critic_grad_norm"] = common.grad_norm(critic.parameters()).item()

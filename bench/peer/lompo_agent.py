@@ -66,12 +66,13 @@ def make_step(spec):
         opt_critic.step()
         opt_actor.step()
         common.polyak(target, critic, tau)
+        # Each critic's loss and value read back, then their mean (docs/metrics.md), as lodac's learner.
         return {
-            "losses/qf1": qf1_loss.item(), "losses/qf2": qf2_loss.item(),
-            "losses/qf1_values": q1d.mean().item(), "losses/qf2_values": q2d.mean().item(),
-            "losses/q_target": y.mean().item(), "losses/q_real": q_real.item(),
-            "losses/q_synthetic": q_syn.item(), "losses/actor": a_loss.item(),
-            "losses/critic_grad_norm": critic_norm.item(), "losses/actor_grad_norm": actor_norm.item(),
+            "critic_loss": common.twin_mean(qf1_loss.item(), qf2_loss.item()),
+            "q_mean": common.twin_mean(q1d.mean().item(), q2d.mean().item()),
+            "q_target": y.mean().item(), "q_real": q_real.item(),
+            "q_synthetic": q_syn.item(), "actor_loss": a_loss.item(),
+            "critic_grad_norm": critic_norm.item(), "actor_grad_norm": actor_norm.item(),
         }
 
     return step

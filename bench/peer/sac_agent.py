@@ -58,11 +58,12 @@ def make_step(spec):
         opt_actor.step()
         log_prob = log_prob.detach()
         alpha_loss = nets.temperature_step(log_prob)
+        # Each critic's value read back, as lodac's SacLearner does, then their mean (docs/metrics.md).
         return {
-            "losses/qf1": qf1_loss.item(), "losses/qf2": qf2_loss.item(),
-            "losses/qf1_values": q1.detach().mean().item(), "losses/qf2_values": q2.detach().mean().item(),
-            "losses/actor": a_loss.item(), "losses/alpha": alpha_loss,
-            "charts/alpha": log_alpha.detach().exp().item(), "charts/entropy": -log_prob.mean().item(),
+            "critic_loss": common.twin_mean(qf1_loss.item(), qf2_loss.item()),
+            "q_mean": common.twin_mean(q1.detach().mean().item(), q2.detach().mean().item()),
+            "actor_loss": a_loss.item(), "temperature_loss": alpha_loss,
+            "temperature": log_alpha.detach().exp().item(), "entropy": -log_prob.mean().item(),
         }
 
     return step
