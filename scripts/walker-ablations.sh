@@ -1,14 +1,15 @@
 #!/usr/bin/env bash
 # The LODAC ablations of docs/walker.md on the medium dataset (leads 3 and 4), each a `lodac pipeline`
-# of LODAC alone in the medium world model of scripts/walker.sh (run that first, at least with
-# `DATASETS=medium UNTIL=world-model`), seed 0, `cpu` preset plus the settings below. Resumable and
+# of one agent (LODAC, or LODAC-neutral for a name that starts with `neutral-`) in the medium world
+# model of scripts/walker.sh (run that first, at least with `DATASETS=medium UNTIL=world-model`),
+# seed 0, `cpu` preset plus the settings below. Resumable and
 # content-addressed like scripts/walker.sh: rerun after an interruption.
 #
 #   scripts/walker-ablations.sh                  # every ablation, one after the other
 #   ABLATIONS="alpha-lr-3e-3 cql-fixed-1" scripts/walker-ablations.sh
 #   PARALLEL=1 scripts/walker-ablations.sh       # all at once, one process and one rayon thread each
 #
-# Logs and records: runs/walker-logs/medium-seed0-lodac-<ablation>.{log,json}.
+# Logs and records: runs/walker-logs/medium-seed0-<agent>-<ablation>.{log,json}.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -33,17 +34,20 @@ declare -A SETTINGS=(
   [alpha-lr-3e-3]="lodac.cql_alpha_lr=0.003"
   # Lead 4: a fixed CQL weight 1 instead of the Lagrange form (the quick preset's setting).
   [cql-fixed-1]="lodac.cql_lagrange=false lodac.cql_weight=1.0"
+  # Lead 4: LODAC-neutral beside alpha-lr-3e-3, for the paper's CVaR-against-mean comparison.
+  [neutral-alpha-lr-3e-3]="lodac.cql_alpha_lr=0.003"
 )
-ABLATIONS=${ABLATIONS:-"soft-backup alpha-lr-3e-3 cql-fixed-1"}
+ABLATIONS=${ABLATIONS:-"soft-backup alpha-lr-3e-3 cql-fixed-1 neutral-alpha-lr-3e-3"}
 
 run() {
-  local name=$1 sets=()
+  local name=$1 sets=() algo=lodac
+  [[ "$name" == neutral-* ]] && algo=lodac-neutral
   for kv in ${SETTINGS[$name]:?unknown ablation $name}; do sets+=(--set "$kv"); done
   local env=()
   [[ -n "$PARALLEL" ]] && env=(RAYON_NUM_THREADS=1)
-  env "${env[@]}" "$LODAC" pipeline --task walker_walk --dataset-dir "$data" --algo lodac \
+  env "${env[@]}" "$LODAC" pipeline --task walker_walk --dataset-dir "$data" --algo "$algo" \
     --preset cpu --set run.seed="$SEED" "${sets[@]}" \
-    --record "$LOGS/medium-seed$SEED-lodac-$name.json" >> "$LOGS/medium-seed$SEED-lodac-$name.log" 2>&1
+    --record "$LOGS/medium-seed$SEED-$algo-${name#neutral-}.json" >> "$LOGS/medium-seed$SEED-$algo-${name#neutral-}.log" 2>&1
 }
 
 for name in $ABLATIONS; do
