@@ -15,56 +15,17 @@
 
 use divan::Bencher;
 use divan::counter::ItemsCount;
-use lodac_algos::lodac::{CqlPushUp, LodacConfig, LodacLearner};
-use lodac_algos::{HostBatch, LatentAgent};
+use lodac_algos::LatentAgent;
+use lodac_algos::lodac::LodacLearner;
 use lodac_core::SeedTree;
 use lodac_nn::default_device;
-use rand::RngExt;
+
+mod lodac_shapes;
+
+use lodac_shapes::{batch, shapes};
 
 fn main() {
     divan::main();
-}
-
-fn batch(feat: usize, act: usize, n: usize, seed: u64) -> HostBatch {
-    let mut rng = SeedTree::new(seed).child("bench").rng();
-    let mut v = |k: usize| -> Vec<f32> { (0..k).map(|_| rng.random_range(-1.0f32..1.0)).collect() };
-    HostBatch {
-        obs: v(n * feat),
-        actions: v(n * act),
-        rewards: v(n),
-        next_obs: v(n * feat),
-        terminals: vec![0.0; n],
-    }
-}
-
-fn shapes(preset: &str) -> (LodacConfig, usize, usize) {
-    match preset {
-        "debug" => (
-            LodacConfig {
-                critic_hidden: 32,
-                actor_hidden: vec![32, 32],
-                batch_real: 32,
-                batch_synthetic: 32,
-                ..LodacConfig::default()
-            },
-            24,
-            2,
-        ),
-        "cpu" => (
-            LodacConfig {
-                critic_hidden: 128,
-                num_quantiles: 16,
-                num_target_quantiles: 16,
-                autotune_alpha: false,
-                initial_alpha: 0.2,
-                cql_push_up: CqlPushUp::Real,
-                ..LodacConfig::default()
-            },
-            160,
-            6,
-        ),
-        _ => (LodacConfig::default(), 320, 6),
-    }
 }
 
 #[divan::bench(args = ["debug", "cpu", "paper"], sample_count = 5, sample_size = 4)]

@@ -11,23 +11,14 @@
 
 use std::time::Instant;
 
+use lodac_algos::LatentAgent;
 use lodac_algos::lodac::{CqlPushUp, LodacConfig, LodacLearner};
-use lodac_algos::{HostBatch, LatentAgent};
 use lodac_core::SeedTree;
 use lodac_nn::default_device;
-use rand::RngExt;
 
-fn batch(feat: usize, act: usize, n: usize, seed: u64) -> HostBatch {
-    let mut rng = SeedTree::new(seed).child("bench").rng();
-    let mut v = |k: usize| -> Vec<f32> { (0..k).map(|_| rng.random_range(-1.0f32..1.0)).collect() };
-    HostBatch {
-        obs: v(n * feat),
-        actions: v(n * act),
-        rewards: v(n),
-        next_obs: v(n * feat),
-        terminals: vec![0.0; n],
-    }
-}
+mod lodac_shapes;
+
+use lodac_shapes::{batch, shapes};
 
 fn main() {
     // `cargo bench` passes `--bench`; the first other argument is the block count.
@@ -35,17 +26,14 @@ fn main() {
         .skip(1)
         .find(|a| !a.starts_with('-'))
         .map_or(6, |s| s.parse().expect("BLOCKS is a number"));
+    // The `debug` shapes with the walker `cpu` preset's fixed temperature and push-up rows.
+    let (debug, feat, act) = shapes("debug");
     let config = LodacConfig {
-        critic_hidden: 32,
-        actor_hidden: vec![32, 32],
-        batch_real: 32,
-        batch_synthetic: 32,
         autotune_alpha: false,
         initial_alpha: 0.2,
         cql_push_up: CqlPushUp::Real,
-        ..LodacConfig::default()
+        ..debug
     };
-    let (feat, act) = (24, 2);
     let device = default_device();
     let mut agent =
         LodacLearner::new(&config, feat, act, &SeedTree::new(0), &device).expect("valid config");
