@@ -3,7 +3,7 @@
 ``crates/lodac-algos/src/lompo/{learner,update}.rs`` (rmrafailov/LOMPO ``lompo.py:347-413``, ANCHORS.md
 section 1.4), shapes from the ``[lompo]`` section:
 
-- batch: ``real_batch_size`` + ``synthetic_batch_size`` host rows, concatenated (real first);
+- batch: ``batch_real`` + ``batch_synthetic`` host rows, concatenated (real first);
 - target y = r + gamma (1 - d) min_k Q'_k(z', mu(z')) with the online deterministic actor
   mu = tanh(ELU MLP ``actor_hidden``), twin ELU critics ``critic_hidden``;
 - critic loss sum_k mean (Q_k(z, a) - y)^2 and actor loss -mean min_k Q_k(z, mu(z)), **both** from the
@@ -33,7 +33,7 @@ class DeterministicActor(torch.nn.Module):
 def make_step(spec):
     c = Cfg(spec, "lompo")
     f, a_dim = common.spec_int(spec, "feat_dim"), common.spec_int(spec, "action_dim")
-    n_real, n_syn = c["real_batch_size"], c["synthetic_batch_size"]
+    n_real, n_syn = c["batch_real"], c["batch_synthetic"]
     gamma, tau, clip = c["gamma"], c["tau"], c["max_grad_norm"]
     actor = DeterministicActor(f, c["actor_hidden"], a_dim)
     critic = common.TwinQ(f, a_dim, c["critic_hidden"], "elu")

@@ -206,6 +206,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<PathBuf> {
         &command_line,
         &crate::version::build_info(),
         &resumable,
+        crate::config::RENAMED_KEYS,
     )?;
     let inputs = AgentInputs {
         algo: args.algo,

@@ -284,6 +284,7 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
         // The learning rate may change too, to continue a run that diverged from its last good
         // checkpoint.
         &["world_model.steps", "world_model.lr"],
+        crate::config::RENAMED_KEYS,
     )?;
     run_dir.write(
         "dataset.txt",

@@ -70,6 +70,71 @@ fn every_preset_resolves_and_show_round_trips() {
     }
 }
 
+/// A configuration written before the LOMPO batch keys were renamed (`lodac config show --preset
+/// debug` at commit 9c6a03b) still resolves, to the same values under the new names, with a warning
+/// that names the file and both names.
+#[test]
+fn a_config_file_with_old_key_names_resolves_under_the_new_names() {
+    let fixture =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/config-before-key-rename.toml");
+    let old = std::fs::read_to_string(&fixture).expect("fixture");
+    assert!(
+        old.contains("\nreal_batch_size = 32\n"),
+        "the fixture uses the old names"
+    );
+    let out = ok(lodac(&[
+        "config",
+        "show",
+        "--config",
+        fixture.to_str().expect("utf8"),
+    ]));
+    let shown = stdout(&out);
+    assert!(
+        shown.contains("\nbatch_real = 32\nbatch_synthetic = 32\n"),
+        "{shown}"
+    );
+    assert!(!shown.contains("real_batch_size"), "{shown}");
+    let err = stderr(&out);
+    assert!(
+        err.contains("config-before-key-rename.toml")
+            && err.contains("`lompo.real_batch_size` is now `lompo.batch_real`"),
+        "{err}"
+    );
+    // One layer with both names is refused, naming both.
+    let out = lodac(&[
+        "config",
+        "show",
+        "--set",
+        "lompo.real_batch_size=8",
+        "--set",
+        "lompo.batch_real=9",
+    ]);
+    assert!(out.status.success(), "two layers: the later one wins");
+    assert!(
+        stdout(&out).contains("\nbatch_real = 9\n"),
+        "{}",
+        stdout(&out)
+    );
+    let both = tempfile::NamedTempFile::new().expect("temp");
+    std::fs::write(
+        both.path(),
+        "[lompo]\nreal_batch_size = 8\nbatch_real = 9\n",
+    )
+    .expect("write");
+    let out = lodac(&[
+        "config",
+        "show",
+        "--config",
+        both.path().to_str().expect("utf8"),
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = stderr(&out);
+    assert!(
+        err.contains("`lompo.real_batch_size`") && err.contains("`lompo.batch_real`"),
+        "{err}"
+    );
+}
+
 #[test]
 fn bad_config_input_is_a_clear_error() {
     let out = lodac(&["config", "show", "--set", "run.sed=1"]);

@@ -106,6 +106,16 @@ pub enum ConfigError {
         /// What is wrong with it.
         reason: String,
     },
+    /// A layer that sets a renamed key under both its old and its new name.
+    #[error("{origin} sets both `{old}` and `{new}`: `{old}` is the old name of `{new}`; keep one")]
+    RenamedTwice {
+        /// The old dotted key.
+        old: String,
+        /// The new dotted key.
+        new: String,
+        /// The layer.
+        origin: Source,
+    },
     /// The merged table passed every key check but serde still rejected it.
     #[error("invalid configuration: {0}")]
     Invalid(String),
@@ -197,6 +207,35 @@ fn insert_path(table: &mut Table, parts: &[&str], value: Value) {
     }
 }
 
+/// A key that was renamed: layers (presets, `--config` files, `--set`, and the `config.toml` of runs made
+/// before the rename) may still use `old`, which is read as `new`. Both are dotted keys of the same
+/// section, e.g. `lompo.real_batch_size` -> `lompo.batch_real`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Renamed {
+    /// The old dotted key.
+    pub old: &'static str,
+    /// The new dotted key.
+    pub new: &'static str,
+}
+
+impl Renamed {
+    /// The new key's last part, if `old` is `key` (and the two share their section).
+    fn new_name_for(&self, key: &str) -> Option<&'static str> {
+        let (old_section, _) = self.old.rsplit_once('.')?;
+        let (new_section, new_name) = self.new.rsplit_once('.')?;
+        (self.old == key && old_section == new_section).then_some(new_name)
+    }
+}
+
+/// One use of an old key name by a layer (for a warning: the layer should use the new name).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RenamedUse {
+    /// The rename.
+    pub renamed: Renamed,
+    /// The layer that used the old name.
+    pub origin: Source,
+}
+
 /// What the schema says about one leaf key.
 #[derive(Clone, Debug)]
 pub struct KeyInfo {
@@ -218,6 +257,8 @@ pub struct ConfigSchema {
     pub keys: BTreeMap<String, KeyInfo>,
     /// Sections (tables), by dotted path, with their doc comments.
     pub sections: BTreeMap<String, String>,
+    /// Old key names that layers may still use ([`resolve_renamed`]).
+    pub renamed: Vec<Renamed>,
 }
 
 impl ConfigSchema {
@@ -228,6 +269,7 @@ impl ConfigSchema {
         let mut schema = Self {
             keys: BTreeMap::new(),
             sections: BTreeMap::new(),
+            renamed: Vec::new(),
         };
         schema.walk(&root, &root, "");
         schema
@@ -287,8 +329,54 @@ impl ConfigSchema {
         layer: &Layer,
         into: &mut Table,
         origins: &mut BTreeMap<String, Source>,
+        renamed_uses: &mut Vec<RenamedUse>,
     ) -> Result<(), ConfigError> {
-        self.merge_table(&layer.table, "", &layer.source, into, origins)
+        let table = self.with_new_names(&layer.table, "", &layer.source, renamed_uses)?;
+        self.merge_table(&table, "", &layer.source, into, origins)
+    }
+
+    /// `table` with every old key name ([`Renamed`]) replaced by its new one.
+    fn with_new_names(
+        &self,
+        table: &Table,
+        prefix: &str,
+        source: &Source,
+        uses: &mut Vec<RenamedUse>,
+    ) -> Result<Table, ConfigError> {
+        let mut out = Table::new();
+        for (name, value) in table {
+            let key = join(prefix, name);
+            let value = match value {
+                Value::Table(inner) if self.sections.contains_key(&key) => {
+                    Value::Table(self.with_new_names(inner, &key, source, uses)?)
+                }
+                other => other.clone(),
+            };
+            let renamed = self
+                .renamed
+                .iter()
+                .find_map(|r| r.new_name_for(&key).map(|new_name| (*r, new_name)));
+            match renamed {
+                Some((renamed, new_name)) => {
+                    if table.contains_key(new_name) {
+                        return Err(ConfigError::RenamedTwice {
+                            old: renamed.old.to_string(),
+                            new: renamed.new.to_string(),
+                            origin: source.clone(),
+                        });
+                    }
+                    uses.push(RenamedUse {
+                        renamed,
+                        origin: source.clone(),
+                    });
+                    out.insert(new_name.to_string(), value);
+                }
+                None => {
+                    out.insert(name.clone(), value);
+                }
+            }
+        }
+        Ok(out)
     }
 
     fn merge_table(
@@ -572,6 +660,8 @@ pub struct Resolved<T> {
     pub origins: BTreeMap<String, Source>,
     /// The schema of `T`.
     pub schema: ConfigSchema,
+    /// Each use of an old key name, by the layer that used it.
+    pub renamed_uses: Vec<RenamedUse>,
 }
 
 /// Resolve `T` from its defaults and the given layers, in order (later layers win).
@@ -579,17 +669,29 @@ pub fn resolve<T>(layers: &[Layer]) -> Result<Resolved<T>, ConfigError>
 where
     T: JsonSchema + Serialize + DeserializeOwned + Default,
 {
-    let schema = ConfigSchema::of::<T>();
+    resolve_renamed(layers, &[])
+}
+
+/// [`resolve`], where layers may still use the old names of the keys in `renamed`: each is read as
+/// its new name, and [`Resolved::renamed_uses`] says where an old one was used. A layer that sets
+/// both names of one key is an error.
+pub fn resolve_renamed<T>(layers: &[Layer], renamed: &[Renamed]) -> Result<Resolved<T>, ConfigError>
+where
+    T: JsonSchema + Serialize + DeserializeOwned + Default,
+{
+    let mut schema = ConfigSchema::of::<T>();
+    schema.renamed = renamed.to_vec();
     let mut table =
         Table::try_from(T::default()).map_err(|e| ConfigError::Invalid(e.to_string()))?;
     let mut origins = BTreeMap::new();
+    let mut renamed_uses = Vec::new();
     let defaults = Layer {
         source: Source::Default,
         table: table.clone(),
     };
-    schema.merge(&defaults, &mut table, &mut origins)?;
+    schema.merge(&defaults, &mut table, &mut origins, &mut renamed_uses)?;
     for layer in layers {
-        schema.merge(layer, &mut table, &mut origins)?;
+        schema.merge(layer, &mut table, &mut origins, &mut renamed_uses)?;
     }
     let text = toml::to_string(&table).map_err(|e| ConfigError::Invalid(e.to_string()))?;
     let value: T = toml::from_str(&text).map_err(|e| {
@@ -617,6 +719,7 @@ where
         table,
         origins,
         schema,
+        renamed_uses,
     })
 }
 
@@ -908,5 +1011,68 @@ mod tests {
             "{md}"
         );
         assert!(md.contains("one of: first, second_one"), "{md}");
+    }
+
+    const OLD_SEED: Renamed = Renamed {
+        old: "run.old_seed",
+        new: "run.seed",
+    };
+
+    #[test]
+    fn an_old_key_name_is_read_as_its_new_one_and_its_use_is_reported() {
+        let file = layer(
+            Source::File("old.toml".into()),
+            "[run]\nold_seed = 9\nalpha = 0.5",
+        );
+        let r = resolve_renamed::<Demo>(&[file], &[OLD_SEED]).expect("resolves");
+        assert_eq!((r.value.run.seed, r.value.run.alpha), (9, 0.5));
+        assert_eq!(
+            r.renamed_uses,
+            vec![RenamedUse {
+                renamed: OLD_SEED,
+                origin: Source::File("old.toml".into())
+            }]
+        );
+        assert_eq!(r.origins["run.seed"], Source::File("old.toml".into()));
+        // Through `--set` too, and a later layer's new name wins over an earlier layer's old one.
+        let old = Layer::from_set("run.old_seed=4").expect("set");
+        let new = Layer::from_set("run.seed=5").expect("set");
+        let r = resolve_renamed::<Demo>(&[old, new], &[OLD_SEED]).expect("resolves");
+        assert_eq!(r.value.run.seed, 5);
+        // Without the rename the old name is an unknown key, as before.
+        let err = resolve::<Demo>(&[Layer::from_set("run.old_seed=4").expect("set")])
+            .expect_err("unknown");
+        assert!(
+            err.to_string()
+                .contains("unknown config key `run.old_seed`"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn a_layer_with_both_names_of_a_key_is_an_error_naming_both() {
+        let both = layer(
+            Source::File("both.toml".into()),
+            "[run]\nold_seed = 9\nseed = 3",
+        );
+        let err = resolve_renamed::<Demo>(&[both], &[OLD_SEED]).expect_err("both");
+        let text = err.to_string();
+        assert!(
+            text.contains("both.toml")
+                && text.contains("`run.old_seed`")
+                && text.contains("`run.seed`"),
+            "{text}"
+        );
+    }
+
+    #[test]
+    fn a_rename_across_sections_is_not_applied() {
+        let across = Renamed {
+            old: "other.seed",
+            new: "run.seed",
+        };
+        assert_eq!(across.new_name_for("other.seed"), None);
+        assert_eq!(OLD_SEED.new_name_for("run.old_seed"), Some("seed"));
+        assert_eq!(OLD_SEED.new_name_for("run.seed"), None);
     }
 }

@@ -20,6 +20,7 @@ use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
 
 use lodac_core::SeedTree;
+use lodac_core::config::Renamed;
 use lodac_core::fs::atomic_write;
 
 /// What to do when the run directory already holds files.
@@ -114,7 +115,7 @@ impl RunDir {
         command: &str,
         build: &BuildInfo,
     ) -> Result<Self, RunDirError> {
-        Self::open_extendable(root, reuse, config_toml, command, build, &[])
+        Self::open_extendable(root, reuse, config_toml, command, build, &[], &[])
     }
 
     /// [`open`](Self::open), where a resume may change the dotted keys in `extendable` (a stage's
@@ -122,7 +123,8 @@ impl RunDir {
     /// An entry ending in `.` (e.g. `lompo.`) allows every key below it: a section the run does not
     /// read.
     /// The stored `config.toml` is then replaced by the new one, and `command.txt` records the
-    /// command that extended it.
+    /// command that extended it. A stored key with an old name in `renamed` is compared as its new
+    /// name, so a run made before a key was renamed still resumes.
     pub fn open_extendable(
         root: &Path,
         reuse: Reuse,
@@ -130,6 +132,7 @@ impl RunDir {
         command: &str,
         build: &BuildInfo,
         extendable: &[&str],
+        renamed: &[Renamed],
     ) -> Result<Self, RunDirError> {
         // The lock file and the temporary files of killed atomic writes are not a run: a process
         // killed while writing its first `config.toml` leaves only those, and its rerun starts afresh.
@@ -161,7 +164,7 @@ impl RunDir {
         if resumed {
             let stored_path = root.join("config.toml");
             let stored = fs::read_to_string(&stored_path).map_err(io(&stored_path))?;
-            let mut keys = differing_keys(&stored, config_toml);
+            let mut keys = differing_keys(&stored, config_toml, renamed);
             keys.retain(|k| {
                 !extendable
                     .iter()
@@ -327,8 +330,9 @@ fn clear(root: &Path) -> Result<(), RunDirError> {
     Ok(())
 }
 
-/// Dotted keys whose values differ between two TOML documents (a parse failure counts as "everything").
-fn differing_keys(a: &str, b: &str) -> Vec<String> {
+/// Dotted keys whose values differ between two TOML documents (a parse failure counts as "everything"),
+/// each key of an old name in `renamed` compared as its new name.
+fn differing_keys(a: &str, b: &str, renamed: &[Renamed]) -> Vec<String> {
     fn flatten(prefix: &str, table: &toml::Table, out: &mut Vec<(String, String)>) {
         for (k, v) in table {
             let key = if prefix.is_empty() {
@@ -348,8 +352,15 @@ fn differing_keys(a: &str, b: &str) -> Vec<String> {
     let (mut fa, mut fb) = (Vec::new(), Vec::new());
     flatten("", &a, &mut fa);
     flatten("", &b, &mut fb);
-    let fa: std::collections::BTreeMap<_, _> = fa.into_iter().collect();
-    let fb: std::collections::BTreeMap<_, _> = fb.into_iter().collect();
+    let new_name = |(key, value): (String, String)| {
+        let key = renamed
+            .iter()
+            .find(|r| r.old == key)
+            .map_or(key, |r| r.new.to_string());
+        (key, value)
+    };
+    let fa: std::collections::BTreeMap<_, _> = fa.into_iter().map(new_name).collect();
+    let fb: std::collections::BTreeMap<_, _> = fb.into_iter().map(new_name).collect();
     let mut keys: Vec<String> = fa
         .keys()
         .chain(fb.keys())
@@ -436,9 +447,16 @@ mod tests {
         drop(RunDir::open(&root, Reuse::Refuse, first, "first", &build()).expect("open"));
         let longer = first.replace("steps = 10", "steps = 30");
         let extendable = ["world_model.steps"];
-        let dir =
-            RunDir::open_extendable(&root, Reuse::Resume, &longer, "more", &build(), &extendable)
-                .expect("a longer run resumes");
+        let dir = RunDir::open_extendable(
+            &root,
+            Reuse::Resume,
+            &longer,
+            "more",
+            &build(),
+            &extendable,
+            &[],
+        )
+        .expect("a longer run resumes");
         assert!(dir.resumed());
         // The stored configuration is the new one; the command log keeps both.
         assert_eq!(
@@ -454,8 +472,16 @@ mod tests {
         let other = longer
             .replace("lr = 0.1", "lr = 0.2")
             .replace("steps = 30", "steps = 40");
-        let err = RunDir::open_extendable(&root, Reuse::Resume, &other, "x", &build(), &extendable)
-            .expect_err("lr changed");
+        let err = RunDir::open_extendable(
+            &root,
+            Reuse::Resume,
+            &other,
+            "x",
+            &build(),
+            &extendable,
+            &[],
+        )
+        .expect_err("lr changed");
         let msg = err.to_string();
         assert!(
             msg.contains("world_model.lr") && !msg.contains("world_model.steps"),
@@ -473,6 +499,7 @@ mod tests {
             "section",
             &build(),
             &["lompo.", "world_model.ste"],
+            &[],
         )
         .expect("a new key in an allowed section resumes");
         drop(dir);
@@ -483,12 +510,41 @@ mod tests {
             "z",
             &build(),
             &["lompo.", "world_model.ste"],
+            &[],
         )
         .expect_err("a prefix without the dot is not a section");
         assert!(err.to_string().contains("world_model.steps"), "{err}");
         // Without the stage's permission, the length is a change like any other.
         let err = RunDir::open(&root, Reuse::Resume, first, "y", &build()).expect_err("plain open");
         assert!(err.to_string().contains("world_model.steps"), "{err}");
+    }
+
+    #[test]
+    fn a_run_stored_with_an_old_key_name_resumes_under_the_new_name() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let root = tmp.path().join("r");
+        let old = "[lompo]\nreal_batch_size = 32\ngamma = 0.9\n";
+        drop(RunDir::open(&root, Reuse::Refuse, old, "first", &build()).expect("open"));
+        let new = "[lompo]\nbatch_real = 32\ngamma = 0.9\n";
+        let renamed = [Renamed {
+            old: "lompo.real_batch_size",
+            new: "lompo.batch_real",
+        }];
+        let dir =
+            RunDir::open_extendable(&root, Reuse::Resume, new, "again", &build(), &[], &renamed)
+                .expect("the same configuration under the new name resumes");
+        assert!(dir.resumed());
+        drop(dir);
+        // The stored file is now the new one; a changed value is still refused, under its new name.
+        let changed = new.replace("32", "64");
+        let err =
+            RunDir::open_extendable(&root, Reuse::Resume, &changed, "x", &build(), &[], &renamed)
+                .expect_err("value changed");
+        assert!(err.to_string().contains("lompo.batch_real"), "{err}");
+        // Without the rename the two names differ.
+        drop(RunDir::open(&root, Reuse::Force, old, "old", &build()).expect("force"));
+        let err = RunDir::open(&root, Reuse::Resume, new, "y", &build()).expect_err("no rename");
+        assert!(err.to_string().contains("lompo.real_batch_size"), "{err}");
     }
 
     #[test]

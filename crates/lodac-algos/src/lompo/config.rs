@@ -27,10 +27,12 @@ pub struct LompoConfig {
     /// Rows per update drawn from `B_latent`, the encoded dataset (LOMPO `agent_batch_size`: 256 per
     /// source; ANCHORS.md 1.1).
     #[schemars(range(min = 1, max = 65536))]
-    pub real_batch_size: usize,
+    #[serde(alias = "real_batch_size")]
+    pub batch_real: usize,
     /// Rows per update drawn from `B_synthetic`, the model rollouts (LOMPO: 256, as many as real).
     #[schemars(range(min = 1, max = 65536))]
-    pub synthetic_batch_size: usize,
+    #[serde(alias = "synthetic_batch_size")]
+    pub batch_synthetic: usize,
     /// Discount factor (LOMPO `discount`: 0.99).
     #[schemars(range(min = 0.0, max = 1.0))]
     pub gamma: f64,
@@ -56,8 +58,8 @@ impl Default for LompoConfig {
             critic_lr: 3e-4,
             actor_lr: 3e-4,
             max_grad_norm: 100.0,
-            real_batch_size: 256,
-            synthetic_batch_size: 256,
+            batch_real: 256,
+            batch_synthetic: 256,
             gamma: 0.99,
             tau: 5e-3,
             exploration_noise: 0.2,
@@ -96,10 +98,10 @@ impl LompoConfig {
             1000.0,
             false,
         )?;
-        if self.real_batch_size == 0 || self.synthetic_batch_size == 0 {
+        if self.batch_real == 0 || self.batch_synthetic == 0 {
             return Err(format!(
-                "lompo.real_batch_size = {} and lompo.synthetic_batch_size = {} must both be >= 1",
-                self.real_batch_size, self.synthetic_batch_size
+                "lompo.batch_real = {} and lompo.batch_synthetic = {} must both be >= 1",
+                self.batch_real, self.batch_synthetic
             ));
         }
         Ok(())

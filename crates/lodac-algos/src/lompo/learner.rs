@@ -69,10 +69,7 @@ impl Algorithm for Lompo {
     }
 
     fn batch_sizes(&self) -> (usize, usize) {
-        (
-            self.config.real_batch_size,
-            self.config.synthetic_batch_size,
-        )
+        (self.config.batch_real, self.config.batch_synthetic)
     }
 
     /// One LOMPO update ([`update`]) on `real` followed by `synthetic` (LOMPO's buffer puts the real

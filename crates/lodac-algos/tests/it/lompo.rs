@@ -78,8 +78,8 @@ fn tiny() -> LompoConfig {
     LompoConfig {
         critic_hidden: vec![32, 32],
         actor_hidden: vec![32, 32],
-        real_batch_size: 32,
-        synthetic_batch_size: 32,
+        batch_real: 32,
+        batch_synthetic: 32,
         ..LompoConfig::default()
     }
 }
@@ -120,7 +120,7 @@ fn target_critics_start_as_copies_of_the_critics() {
 fn config_defaults_validate_and_errors_name_the_key() {
     let c = LompoConfig::default();
     c.validate().expect("defaults are valid");
-    assert_eq!((c.real_batch_size, c.synthetic_batch_size), (256, 256));
+    assert_eq!((c.batch_real, c.batch_synthetic), (256, 256));
     assert_eq!(c.penalty_lambda, 5.0);
     let bad = LompoConfig {
         actor_hidden: vec![],
@@ -286,8 +286,8 @@ pub(crate) fn small() -> LompoConfig {
     LompoConfig {
         critic_hidden: vec![16],
         actor_hidden: vec![16],
-        real_batch_size: 8,
-        synthetic_batch_size: 8,
+        batch_real: 8,
+        batch_synthetic: 8,
         ..LompoConfig::default()
     }
 }
