@@ -1,12 +1,13 @@
 //! The configuration layers (`lodac_core::config`) on arbitrary text: lines that start with `--set `
 //! are `--set` arguments, the rest is a `--config` TOML file, resolved over a configuration shaped
 //! like lodac's (sections, numbers with ranges, lists, an optional value and a tagged enum, the
-//! risk measure, whose one-field `--set` merges into its table). It must return an error, never
+//! risk measure, whose one-field `--set` merges into its table), with two renamed keys (an old name
+//! read as its new one, as lodac reads `lompo.real_batch_size`). It must return an error, never
 //! panic, and a resolved configuration must print (`config show`, `config explain`).
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use lodac_core::config::{Layer, Source, resolve};
+use lodac_core::config::{Layer, Renamed, Source, resolve_renamed};
 use lodac_core::risk::RiskMeasure;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
@@ -46,6 +47,18 @@ struct Config {
     other: Agent,
 }
 
+/// Old names of two keys, as `lodac`'s `RENAMED_KEYS` (one leaf, one compound).
+const RENAMED: &[Renamed] = &[
+    Renamed {
+        old: "agent.size",
+        new: "agent.hidden",
+    },
+    Renamed {
+        old: "other.measure",
+        new: "other.risk",
+    },
+];
+
 fuzz_target!(|data: &[u8]| {
     let Ok(text) = std::str::from_utf8(data) else {
         return;
@@ -75,7 +88,7 @@ fuzz_target!(|data: &[u8]| {
             }
         }
     }
-    match resolve::<Config>(&layers) {
+    match resolve_renamed::<Config>(&layers, RENAMED) {
         Ok(resolved) => {
             let _ = (resolved.to_toml(), resolved.explain());
         }
