@@ -95,15 +95,15 @@ fn im2col(g: &ConvGeometry, x: &[f32], cols: &mut [f32], ld: usize) {
         for ki in 0..g.k {
             for kj in 0..g.k {
                 let row = &mut cols[((c * g.k + ki) * g.k + kj) * ld..][..ho * wo];
-                for oh in 0..ho {
+                for (oh, dst) in row.chunks_exact_mut(wo).enumerate() {
                     let src = &x[(c * g.h + oh * g.s + ki) * g.w + kj..];
-                    let dst = &mut row[oh * wo..(oh + 1) * wo];
-                    if g.s == 1 {
-                        dst.copy_from_slice(&src[..wo]);
-                    } else {
-                        // Iterators, not indices: no bounds check in the inner loop.
-                        for (d, &v) in dst.iter_mut().zip(src.iter().step_by(g.s)) {
-                            *d = v;
+                    match g.s {
+                        1 => dst.copy_from_slice(&src[..wo]),
+                        2 => gather_every_second(dst, src),
+                        s => {
+                            for (d, &v) in dst.iter_mut().zip(src.iter().step_by(s)) {
+                                *d = v;
+                            }
                         }
                     }
                 }
@@ -112,23 +112,59 @@ fn im2col(g: &ConvGeometry, x: &[f32], cols: &mut [f32], ld: usize) {
     }
 }
 
-/// `dx [C, H, W] += col2im(dcols)` for one sample, the adjoint of [`im2col`] (same `ld`).
+/// `dst[j] = src[2 j]`: the stride-2 row copy of [`im2col`], written so that the compiler vectorises
+/// it (a constant stride and no bounds checks in the loop; a runtime `step_by` stays scalar, and
+/// these copies were a quarter of a world-model step, docs/performance.md).
+#[inline]
+fn gather_every_second(dst: &mut [f32], src: &[f32]) {
+    let Some((last, body)) = dst.split_last_mut() else {
+        return;
+    };
+    for (d, pair) in body.iter_mut().zip(src.chunks_exact(2)) {
+        *d = pair[0];
+    }
+    *last = src[2 * body.len()];
+}
+
+/// `dx [C, H, W] += col2im(dcols)` for one sample, the adjoint of [`im2col`] (same `ld`). Each element
+/// of `dx` receives its terms in the same order, `(c, ki, kj)` then row, whatever the stride's code path.
 fn col2im(g: &ConvGeometry, dcols: &[f32], ld: usize, dx: &mut [f32]) {
     let (ho, wo) = (g.ho(), g.wo());
     for c in 0..g.c {
         for ki in 0..g.k {
             for kj in 0..g.k {
                 let row = &dcols[((c * g.k + ki) * g.k + kj) * ld..][..ho * wo];
-                for oh in 0..ho {
+                for (oh, src) in row.chunks_exact(wo).enumerate() {
                     let dst = &mut dx[(c * g.h + oh * g.s + ki) * g.w + kj..];
-                    let src = &row[oh * wo..(oh + 1) * wo];
-                    for (d, &v) in dst.iter_mut().step_by(g.s).zip(src) {
-                        *d += v;
+                    match g.s {
+                        1 => {
+                            for (d, &v) in dst.iter_mut().zip(src) {
+                                *d += v;
+                            }
+                        }
+                        2 => scatter_add_every_second(dst, src),
+                        s => {
+                            for (d, &v) in dst.iter_mut().step_by(s).zip(src) {
+                                *d += v;
+                            }
+                        }
                     }
                 }
             }
         }
     }
+}
+
+/// `dst[2 j] += src[j]`: the stride-2 row of [`col2im`] (see [`gather_every_second`]).
+#[inline]
+fn scatter_add_every_second(dst: &mut [f32], src: &[f32]) {
+    let Some((last, body)) = src.split_last() else {
+        return;
+    };
+    for (pair, &v) in dst.chunks_exact_mut(2).zip(body) {
+        pair[0] += v;
+    }
+    dst[2 * body.len()] += *last;
 }
 
 /// `dst [m, n] = lhs [m, k] rhs [k, n]`, each operand given by its (row, column) strides, with
