@@ -102,12 +102,15 @@ pub fn train_command(mut args: TrainArgs) -> anyhow::Result<()> {
     );
     let reuse = args.run.reuse();
     let command_line = std::env::args().collect::<Vec<_>>().join(" ");
-    let run_dir = RunDir::open(
+    // A run made before a key was renamed stores the old name: compare it under the new one.
+    let run_dir = RunDir::open_extendable(
         &dir,
         reuse,
         &config_toml,
         &command_line,
         &crate::version::build_info(),
+        &[],
+        crate::config::RENAMED_KEYS,
     )?;
     let resume_file = run_dir.checkpoints().join("resume.safetensors");
     let resume = run_dir.resumed() && resume_file.is_file();

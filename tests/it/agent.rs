@@ -165,7 +165,7 @@ fn a_resume_may_change_the_learning_rates_and_a_diverged_agent_continues_from_it
         };
         ok(train(&[]));
         if algo == "lompo" {
-            store_lompo_config_with_old_key_names(&tmp.path().join(algo));
+            common::store_config_with_old_key_names(&tmp.path().join(algo));
         }
         let (critic, actor) = (
             format!("{section}.critic_lr=1"),
@@ -239,34 +239,4 @@ fn a_resume_may_change_the_learning_rates_and_a_diverged_agent_continues_from_it
             stderr(&out)
         );
     }
-}
-
-/// Rewrite the `config.toml` of a LOMPO run as lodac wrote it before its batch keys were renamed
-/// (`real_batch_size`, `synthetic_batch_size`), so that the resumes after it test that such a run still
-/// resumes. The rewritten `[lompo]` section must equal the one the old binary wrote for the `debug`
-/// preset (`tests/fixtures/config-before-key-rename.toml`, `lodac config show --preset debug` at
-/// commit 9c6a03b).
-fn store_lompo_config_with_old_key_names(run: &Path) {
-    let path = run.join("config.toml");
-    let new = std::fs::read_to_string(&path).expect("config.toml");
-    let old = new
-        .replace("\nbatch_real = ", "\nreal_batch_size = ")
-        .replace("\nbatch_synthetic = ", "\nsynthetic_batch_size = ");
-    let fixture = std::fs::read_to_string(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/config-before-key-rename.toml"),
-    )
-    .expect("fixture");
-    let section = |text: &str| -> String {
-        let start = text.find("\n[lompo]\n").expect("a [lompo] section");
-        let rest = &text[start + 1..];
-        let end = rest[1..].find("\n[").map_or(rest.len(), |e| e + 2);
-        rest[..end].to_string()
-    };
-    assert_eq!(
-        section(&old),
-        section(&fixture),
-        "the old binary's [lompo] section"
-    );
-    assert_ne!(old, new, "the run stored the new names");
-    std::fs::write(&path, old).expect("write config.toml");
 }

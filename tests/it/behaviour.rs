@@ -110,6 +110,12 @@ fn behaviour_train_writes_a_run_directory_and_resumes() {
     let commands = std::fs::read_to_string(run.join("command.txt")).expect("commands");
     assert_eq!(commands.lines().count(), 2, "{commands}");
 
+    // A run written before a key was renamed stores the old name, and still resumes.
+    common::store_config_with_old_key_names(&run);
+    let out = train(&run, &["--resume"]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains("(0 this run"), "{}", text(&out));
+
     // --force starts over.
     let out = train(&run, &["--force"]);
     assert!(out.status.success(), "{}", text(&out));

@@ -107,7 +107,9 @@ pub struct RunDir {
 impl RunDir {
     /// Open `root` for a run with the resolved configuration `config_toml`, creating it if needed.
     ///
-    /// Writes `config.toml`, `run.json` and appends the command line to `command.txt`.
+    /// Writes `config.toml`, `run.json` and appends the command line to `command.txt`. It knows no
+    /// renamed keys: a program whose configuration has renamed some opens with
+    /// [`open_extendable`](Self::open_extendable), or its old runs no longer resume.
     pub fn open(
         root: &Path,
         reuse: Reuse,

@@ -91,3 +91,40 @@ pub fn make_random_dataset_with(
     args.extend(extra);
     ok(lodac(&args));
 }
+
+/// Rewrite the `config.toml` of a run as lodac wrote it before LOMPO's batch keys were renamed
+/// (`real_batch_size`, `synthetic_batch_size`), so that the resumes after it test that such a run still
+/// resumes. The rewritten `[lompo]` section must equal the one the old binary wrote for the `debug`
+/// preset (`tests/fixtures/config-before-key-rename.toml`, `lodac config show --preset debug` at
+/// commit 9c6a03b).
+pub fn store_config_with_old_key_names(run: &std::path::Path) {
+    // `(start, end)` of the `[lompo]` section in a config.toml: its header line to the next header.
+    fn lompo_section(text: &str) -> (usize, usize) {
+        let start = text.find("\n[lompo]\n").expect("a [lompo] section") + 1;
+        let end = text[start + 1..]
+            .find("\n[")
+            .map_or(text.len(), |e| start + 1 + e + 1);
+        (start, end)
+    }
+    let path = run.join("config.toml");
+    let new = std::fs::read_to_string(&path).expect("config.toml");
+    let (start, end) = lompo_section(&new);
+    // Only LOMPO's keys were renamed: LODAC's `batch_real` is the same name before and after.
+    let section = new[start..end]
+        .replace("\nbatch_real = ", "\nreal_batch_size = ")
+        .replace("\nbatch_synthetic = ", "\nsynthetic_batch_size = ");
+    let old = format!("{}{section}{}", &new[..start], &new[end..]);
+    let fixture = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/fixtures/config-before-key-rename.toml"),
+    )
+    .expect("fixture");
+    let (f_start, f_end) = lompo_section(&fixture);
+    assert_eq!(
+        section,
+        &fixture[f_start..f_end],
+        "the old binary's [lompo] section"
+    );
+    assert_ne!(old, new, "the run stored the new names");
+    std::fs::write(&path, old).expect("write config.toml");
+}
