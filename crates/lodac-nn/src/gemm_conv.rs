@@ -362,26 +362,43 @@ pub fn conv_weight_grad(g: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
     dw
 }
 
+impl ConvGeometry {
+    /// The geometry of a convolution of `x [n, c, h, w]` by a `[co, c, k, k]` kernel at `stride`.
+    fn of([n, c, h, w]: [usize; 4], co: usize, k: usize, stride: usize) -> Self {
+        Self {
+            n,
+            c,
+            h,
+            w,
+            co,
+            k,
+            s: stride,
+        }
+    }
+
+    /// `self`, after checking that a gradient `dy [.., .., ho, wo]` has its output size.
+    fn checked_against(self, dy: &FloatTensor<Flex>) -> Self {
+        let [_, _, ho, wo] = dy.shape().dims::<4>();
+        assert_eq!(
+            (self.ho(), self.wo()),
+            (ho, wo),
+            "gemm_conv: gradient and input sizes disagree"
+        );
+        self
+    }
+}
+
 fn flex_conv_forward(
     x: FloatTensor<Flex>,
     weight: FloatTensor<Flex>,
     bias: Option<FloatTensor<Flex>>,
     stride: usize,
 ) -> FloatTensor<Flex> {
-    let [n, c, h, w] = x.shape().dims::<4>();
     let [co, _, k, _] = weight.shape().dims::<4>();
-    let g = ConvGeometry {
-        n,
-        c,
-        h,
-        w,
-        co,
-        k,
-        s: stride,
-    };
+    let g = ConvGeometry::of(x.shape().dims::<4>(), co, k, stride);
     let (x, weight, bias) = (contiguous(x), contiguous(weight), bias.map(contiguous));
     let y = conv_forward(&g, values(&x), values(&weight), bias.as_ref().map(values));
-    flex(y, [n, co, g.ho(), g.wo()])
+    flex(y, [g.n, co, g.ho(), g.wo()])
 }
 
 fn flex_conv_input_grad(
@@ -391,22 +408,9 @@ fn flex_conv_input_grad(
     height: usize,
     width: usize,
 ) -> FloatTensor<Flex> {
-    let [n, co, ho, wo] = dy.shape().dims::<4>();
+    let [n, co, _, _] = dy.shape().dims::<4>();
     let [_, c, k, _] = weight.shape().dims::<4>();
-    let g = ConvGeometry {
-        n,
-        c,
-        h: height,
-        w: width,
-        co,
-        k,
-        s: stride,
-    };
-    assert_eq!(
-        (g.ho(), g.wo()),
-        (ho, wo),
-        "gemm_conv: gradient and input sizes disagree"
-    );
+    let g = ConvGeometry::of([n, c, height, width], co, k, stride).checked_against(&dy);
     let (dy, weight) = (contiguous(dy), contiguous(weight));
     flex(
         conv_input_grad(&g, values(&dy), values(&weight)),
@@ -420,26 +424,12 @@ fn flex_conv_weight_grad(
     kernel: usize,
     stride: usize,
 ) -> FloatTensor<Flex> {
-    let [n, c, h, w] = x.shape().dims::<4>();
-    let [_, co, ho, wo] = dy.shape().dims::<4>();
-    let g = ConvGeometry {
-        n,
-        c,
-        h,
-        w,
-        co,
-        k: kernel,
-        s: stride,
-    };
-    assert_eq!(
-        (g.ho(), g.wo()),
-        (ho, wo),
-        "gemm_conv: gradient and input sizes disagree"
-    );
+    let co = dy.shape().dims::<4>()[1];
+    let g = ConvGeometry::of(x.shape().dims::<4>(), co, kernel, stride).checked_against(&dy);
     let (x, dy) = (contiguous(x), contiguous(dy));
     flex(
         conv_weight_grad(&g, values(&x), values(&dy)),
-        [co, c, kernel, kernel],
+        [co, g.c, kernel, kernel],
     )
 }
 
@@ -447,21 +437,15 @@ fn flex_conv_weight_grad(
 /// with their backward pass, under autodiff.
 #[backend_extension(Flex, Autodiff)]
 pub trait GemmConvBackend: Backend {
-    /// Convolution, `x [N, C, H, W]`, `weight [Co, C, k, k]`, `bias [Co]` -> `[N, Co, Ho, Wo]`.
+    /// Convolution, `x [N, C, H, W]`, `weight [Co, C, k, k]`, `bias [Co]` -> `[N, Co, Ho, Wo]`; or,
+    /// `transposed`, the transposed convolution, `x [N, Cin, h, w]`, `weight [Cin, Cout, k, k]`,
+    /// `bias [Cout]` -> `[N, Cout, (h - 1) s + k, (w - 1) s + k]`.
     fn gemm_conv2d(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
         stride: usize,
-    ) -> FloatTensor<Self>;
-
-    /// Transposed convolution, `x [N, Cin, h, w]`, `weight [Cin, Cout, k, k]`, `bias [Cout]` ->
-    /// `[N, Cout, (h - 1) s + k, (w - 1) s + k]`.
-    fn gemm_conv_transpose2d(
-        x: FloatTensor<Self>,
-        weight: FloatTensor<Self>,
-        bias: FloatTensor<Self>,
-        stride: usize,
+        transposed: bool,
     ) -> FloatTensor<Self>;
 
     /// Input gradient of [`gemm_conv2d`](Self::gemm_conv2d): `dy [N, Co, Ho, Wo]`,
@@ -490,16 +474,11 @@ impl GemmConvBackend for Flex {
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
         stride: usize,
+        transposed: bool,
     ) -> FloatTensor<Self> {
-        flex_conv_forward(x, weight, Some(bias), stride)
-    }
-
-    fn gemm_conv_transpose2d(
-        x: FloatTensor<Self>,
-        weight: FloatTensor<Self>,
-        bias: FloatTensor<Self>,
-        stride: usize,
-    ) -> FloatTensor<Self> {
+        if !transposed {
+            return flex_conv_forward(x, weight, Some(bias), stride);
+        }
         let [_, _, hin, win] = x.shape().dims::<4>();
         let [_, _, k, _] = weight.shape().dims::<4>();
         let (h, w) = ((hin - 1) * stride + k, (win - 1) * stride + k);
@@ -558,7 +537,7 @@ impl<B: Backend + GemmConvBackend> Backward<B, 3> for GemmConvBackward {
         if let Some(node) = node_x {
             let dx = if self.transposed {
                 let zero = B::float_zeros([w0].into(), &w.device(), w.dtype().into());
-                B::gemm_conv2d(grad.clone(), w.clone(), zero, stride)
+                B::gemm_conv2d(grad.clone(), w.clone(), zero, stride, false)
             } else {
                 B::gemm_conv2d_input_grad(grad.clone(), w.clone(), stride, h, wd)
             };
@@ -585,17 +564,9 @@ impl<B: Backend + GemmConvBackend, C: CheckpointStrategy> GemmConvBackend for Au
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
         stride: usize,
+        transposed: bool,
     ) -> FloatTensor<Self> {
-        record::<B, C>(false, (x, weight, bias), stride)
-    }
-
-    fn gemm_conv_transpose2d(
-        x: FloatTensor<Self>,
-        weight: FloatTensor<Self>,
-        bias: FloatTensor<Self>,
-        stride: usize,
-    ) -> FloatTensor<Self> {
-        record::<B, C>(true, (x, weight, bias), stride)
+        record::<B, C>(transposed, (x, weight, bias), stride)
     }
 
     fn gemm_conv2d_input_grad(
@@ -645,11 +616,7 @@ where
     B: Backend + GemmConvBackend,
     C: CheckpointStrategy,
 {
-    let forward = if transposed {
-        B::gemm_conv_transpose2d
-    } else {
-        B::gemm_conv2d
-    };
+    let forward = |x, weight, bias, stride| B::gemm_conv2d(x, weight, bias, stride, transposed);
     let op = GemmConvBackward { transposed };
     match op
         .prepare::<C>([x.node(), weight.node(), bias.node()])
@@ -694,26 +661,49 @@ pub fn applies_on(device: &Device) -> bool {
     )
 }
 
+/// The square kernel, equal strides, no dilation, one group, f32 on the CPU backend: what the GEMM
+/// convolutions implement (groups and padding are checked by the caller).
+fn gemm_applies(
+    x: &Tensor<4>,
+    stride: [usize; 2],
+    kernel: [usize; 2],
+    dilation: [usize; 2],
+) -> bool {
+    stride[0] == stride[1]
+        && kernel[0] == kernel[1]
+        && dilation == [1, 1]
+        && x.dtype() == DType::F32
+        && applies_on(&x.device())
+}
+
+/// The GEMM convolution (`transposed` or not) of `x` with `weight` and `bias` at `stride`.
+fn gemm_forward(
+    x: Tensor<4>,
+    weight: Tensor<4>,
+    bias: Tensor<1>,
+    stride: usize,
+    transposed: bool,
+) -> Tensor<4> {
+    Tensor::from_dispatch(<Dispatch as GemmConvBackend>::gemm_conv2d(
+        x.into_dispatch(),
+        weight.into_dispatch(),
+        bias.into_dispatch(),
+        stride,
+        transposed,
+    ))
+}
+
 /// [`Conv2d`]'s forward: the GEMM convolution where it applies (see the module docs), burn's
 /// otherwise. Same parameters, same result up to the order of floating-point sums.
 ///
 /// # Shapes
 /// - `x`: `[N, C, H, W]`; returns `[N, Co, Ho, Wo]`
 pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
-    let supported = conv.stride[0] == conv.stride[1]
-        && conv.kernel_size[0] == conv.kernel_size[1]
-        && conv.dilation == [1, 1]
+    let supported = gemm_applies(&x, conv.stride, conv.kernel_size, conv.dilation)
         && conv.groups == 1
-        && matches!(conv.padding, PaddingConfig2d::Valid)
-        && x.dtype() == DType::F32
-        && applies_on(&x.device());
+        && matches!(conv.padding, PaddingConfig2d::Valid);
     match (&conv.bias, supported) {
-        (Some(bias), true) => Tensor::from_dispatch(<Dispatch as GemmConvBackend>::gemm_conv2d(
-            x.into_dispatch(),
-            conv.weight.val().into_dispatch(),
-            bias.val().into_dispatch(),
-            conv.stride[0],
-        )),
+        (Some(bias), true) => gemm_forward(x, conv.weight.val(), bias.val(), conv.stride[0], false),
         _ => conv.forward(x),
     }
 }
@@ -724,22 +714,13 @@ pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
 /// # Shapes
 /// - `x`: `[N, Cin, h, w]`; returns `[N, Cout, (h - 1) s + k, (w - 1) s + k]`
 pub fn conv_transpose2d(deconv: &ConvTranspose2d, x: Tensor<4>) -> Tensor<4> {
-    let supported = deconv.stride[0] == deconv.stride[1]
-        && deconv.kernel_size[0] == deconv.kernel_size[1]
-        && deconv.dilation == [1, 1]
+    let supported = gemm_applies(&x, deconv.stride, deconv.kernel_size, deconv.dilation)
         && deconv.groups == 1
         && deconv.padding == [0, 0]
-        && deconv.padding_out == [0, 0]
-        && x.dtype() == DType::F32
-        && applies_on(&x.device());
+        && deconv.padding_out == [0, 0];
     match (&deconv.bias, supported) {
         (Some(bias), true) => {
-            Tensor::from_dispatch(<Dispatch as GemmConvBackend>::gemm_conv_transpose2d(
-                x.into_dispatch(),
-                deconv.weight.val().into_dispatch(),
-                bias.val().into_dispatch(),
-                deconv.stride[0],
-            ))
+            gemm_forward(x, deconv.weight.val(), bias.val(), deconv.stride[0], true)
         }
         _ => deconv.forward(x),
     }
