@@ -8,7 +8,7 @@ use super::config::ComboConfig;
 use super::update::{ComboNets, ComboStep, update};
 use crate::agent::Metric;
 use crate::learner::{Algorithm, Learner, UpdateInput, optimizer_set};
-use crate::shared::{sample_tanh_gaussian, scalar, twin_mean};
+use crate::shared::{sample_tanh_gaussian, scalar};
 
 /// COMBO's learning state: networks, target critics, temperature, three Adam optimizers (PyTorch
 /// defaults, no clipping, as both re-implementations), the update stream (target actions, CQL samples,
@@ -59,7 +59,7 @@ impl Algorithm for Combo {
     }
 
     fn nets(&self, feat_dim: usize, action_dim: usize, device: &Device) -> ComboNets {
-        ComboNets::new(&self.config, feat_dim, action_dim, device)
+        self.config.nets(feat_dim, action_dim, device)
     }
 
     fn optimizers(&self) -> ComboOptimizers {
@@ -91,19 +91,8 @@ impl Algorithm for Combo {
             rng,
             &self.step,
         );
-        // One name per quantity across the algorithms (docs/metrics.md): the twin critics' losses
-        // and values are logged as their mean.
-        vec![
-            (
-                "critic_loss",
-                twin_mean(scalar(&m.qf1_loss), scalar(&m.qf2_loss)),
-            ),
-            (
-                "q_mean",
-                twin_mean(scalar(&m.qf1_value), scalar(&m.qf2_value)),
-            ),
-            ("q_real", scalar(&m.q_real)),
-            ("q_synthetic", scalar(&m.q_synthetic)),
+        let mut tags = m.critic.tagged(&[]);
+        tags.extend([
             ("cql_lse", scalar(&m.cql_lse)),
             ("cql_gap", scalar(&m.cql_gap)),
             ("cql_penalty", scalar(&m.cql_penalty)),
@@ -114,7 +103,8 @@ impl Algorithm for Combo {
             ("entropy", scalar(&m.entropy)),
             ("critic_grad_norm", m.critic_grad_norm.to_f32()),
             ("actor_grad_norm", m.actor_grad_norm.to_f32()),
-        ]
+        ]);
+        tags
     }
 
     /// A sample `tanh(mean + std * noise)` of the policy, noise from the learner's action stream.

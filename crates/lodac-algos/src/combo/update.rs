@@ -28,47 +28,31 @@
 //! optimizer steps only its own module, so detaching `log rho` and the sampled actions only saves work.
 
 use lodac_nn::{
-    Adam, Device, GradNorm, TanhGaussianActor, TanhGaussianConfig, Tensor, TwinQ, TwinQConfig,
-    logsumexp, normal_tensor, polyak_update, target_network,
+    Adam, Device, GradNorm, TanhGaussianActor, Tensor, TwinQ, logsumexp, normal_tensor,
+    polyak_update,
 };
-use lodac_nn::{Module, burn};
 use rand::RngExt;
 use rand::rngs::ChaCha8Rng;
 
 use super::config::ComboConfig;
 use crate::shared::{Batch, LogScalar, untracked};
-use crate::twin_q::{critic_loss, twin_mean_rows};
+use crate::twin_q::{SoftActorCriticNets, SoftActorCriticSizes, TwinCriticMetrics, critic_loss};
 
-/// The networks of COMBO's agent (SAC's, with ReLU MLPs).
-#[derive(Module, Debug)]
-pub struct ComboNets {
-    /// The tanh-Gaussian policy.
-    pub actor: TanhGaussianActor,
-    /// The two Q networks.
-    pub critic: TwinQ,
-    /// Polyak-averaged copy of `critic` (no gradients).
-    pub target_critic: TwinQ,
-    /// The SAC temperature.
-    pub temperature: LogScalar,
-}
+/// The networks of COMBO's agent: SAC's, on the latent features.
+pub type ComboNets = SoftActorCriticNets;
 
-impl ComboNets {
-    /// Build for `feat_dim` latent features and `action_dim` actions: actor, then `q1`, `q2`
-    /// (parameters from the backend generator; wrap in [`lodac_nn::seeded`]). The target critics start
-    /// as copies.
-    pub fn new(config: &ComboConfig, feat_dim: usize, action_dim: usize, device: &Device) -> Self {
-        let actor = TanhGaussianConfig::new(feat_dim, config.actor_hidden.clone(), action_dim)
-            .with_log_std_bounds(config.log_std_min, config.log_std_max)
-            .init(device);
-        let critic =
-            TwinQConfig::new(feat_dim, action_dim, config.critic_hidden.clone()).init(device);
-        let target_critic = target_network(&critic);
-        Self {
-            actor,
-            critic,
-            target_critic,
-            temperature: LogScalar::new(config.initial_alpha, device),
-        }
+impl ComboConfig {
+    /// COMBO's networks for `feat_dim` latent features and `action_dim` actions (see
+    /// [`SoftActorCriticNets::new`] for the order of the draws).
+    pub fn nets(&self, feat_dim: usize, action_dim: usize, device: &Device) -> ComboNets {
+        let sizes = SoftActorCriticSizes {
+            input_dim: feat_dim,
+            action_dim,
+            actor_hidden: &self.actor_hidden,
+            critic_hidden: &self.critic_hidden,
+            log_std_bounds: (self.log_std_min, self.log_std_max),
+        };
+        SoftActorCriticNets::new(&sizes, self.initial_alpha, device)
     }
 }
 
@@ -313,18 +297,8 @@ impl ComboStep {
 /// Values of one COMBO update (one-element tensors, detached).
 #[derive(Clone, Debug)]
 pub struct UpdateMetrics {
-    /// `mean((Q_1 - y)^2)` over the batch.
-    pub qf1_loss: Tensor<1>,
-    /// `mean((Q_2 - y)^2)` over the batch.
-    pub qf2_loss: Tensor<1>,
-    /// `mean(Q_1(z, a))` over the batch.
-    pub qf1_value: Tensor<1>,
-    /// `mean(Q_2(z, a))` over the batch.
-    pub qf2_value: Tensor<1>,
-    /// `mean_k mean(Q_k(z, a))` over the `B_latent` rows.
-    pub q_real: Tensor<1>,
-    /// `mean_k mean(Q_k(z, a))` over the `B_synthetic` rows (their stored actions).
-    pub q_synthetic: Tensor<1>,
+    /// The twin critics' TD losses and values.
+    pub critic: TwinCriticMetrics,
     /// `mean_k mean_z lse_k(z)`, the soft maximum of Q at synthetic states.
     pub cql_lse: Tensor<1>,
     /// `mean_k gap_k`: soft maximum at synthetic states minus Q at real pairs.
@@ -396,11 +370,9 @@ pub fn update(
     );
     let cql_penalty = cql.gap_sum().mul_scalar(step.conservative_weight);
     let critic_total = td.qf1_loss.clone() + td.qf2_loss.clone() + cql_penalty.clone();
-    let q_real = twin_mean_rows(&td.q1, &td.q2, 0, n_real);
-    let q_synthetic = twin_mean_rows(&td.q1, &td.q2, n_real, n_syn);
+    let critic_metrics = td.metrics(n_real);
     let cql_lse = ((cql.lse1.clone() + cql.lse2.clone()) / 2.0).detach();
     let cql_gap = (cql.gap_sum() / 2.0).detach();
-    let (qf1_value, qf2_value) = (td.q1.mean().detach(), td.q2.mean().detach());
     let (critic, critic_grad_norm) = critic_opt.step(nets.critic.clone(), critic_total.clone());
     nets.critic = critic;
     nets.target_critic = polyak_update(nets.target_critic.clone(), &nets.critic, step.tau);
@@ -423,12 +395,7 @@ pub fn update(
         None => Tensor::zeros([1], &device),
     };
     UpdateMetrics {
-        qf1_loss: td.qf1_loss.detach(),
-        qf2_loss: td.qf2_loss.detach(),
-        qf1_value,
-        qf2_value,
-        q_real,
-        q_synthetic,
+        critic: critic_metrics,
         cql_lse,
         cql_gap,
         cql_penalty: cql_penalty.detach(),

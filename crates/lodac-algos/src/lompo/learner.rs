@@ -8,7 +8,7 @@ use super::config::LompoConfig;
 use super::update::{LompoNets, update};
 use crate::agent::Metric;
 use crate::learner::{Algorithm, Learner, UpdateInput, optimizer_set};
-use crate::shared::{scalar, twin_mean};
+use crate::shared::scalar;
 
 /// LOMPO's learning state: networks, target critics, two Adam optimizers (global-norm clip), the
 /// update stream (unused by LOMPO's deterministic updates but kept so every agent's checkpoint has
@@ -90,24 +90,13 @@ impl Algorithm for Lompo {
             self.config.gamma as f32,
             self.config.tau,
         );
-        // One name per quantity across the algorithms (docs/metrics.md): the twin critics' losses
-        // and values are logged as their mean.
-        vec![
-            (
-                "critic_loss",
-                twin_mean(scalar(&m.qf1_loss), scalar(&m.qf2_loss)),
-            ),
-            (
-                "q_mean",
-                twin_mean(scalar(&m.qf1_value), scalar(&m.qf2_value)),
-            ),
-            ("q_target", scalar(&m.q_target)),
-            ("q_real", scalar(&m.q_real)),
-            ("q_synthetic", scalar(&m.q_synthetic)),
+        let mut tags = m.critic.tagged(&[("q_target", scalar(&m.q_target))]);
+        tags.extend([
             ("actor_loss", scalar(&m.actor_loss)),
             ("critic_grad_norm", m.critic_grad_norm.to_f32()),
             ("actor_grad_norm", m.actor_grad_norm.to_f32()),
-        ]
+        ]);
+        tags
     }
 
     /// `clip(mu(z) + N(0, exploration_noise^2), -1, 1)` (LOMPO's `additive_gaussian` exploration),

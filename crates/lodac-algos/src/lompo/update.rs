@@ -23,7 +23,7 @@ use lodac_nn::{
 
 use super::config::LompoConfig;
 use crate::shared::{Batch, untracked};
-use crate::twin_q::twin_mean_rows;
+use crate::twin_q::TwinCriticMetrics;
 pub use crate::twin_q::{CriticLoss, critic_loss};
 
 /// LOMPO's deterministic actor `mu(z) = tanh(MLP(z))` (ELU MLP; `ActorNetwork`, models.py:236-250).
@@ -121,20 +121,10 @@ pub fn actor_loss(actor: &DeterministicActor, critic: &TwinQ, obs: Tensor<2>) ->
 /// Values of one LOMPO update (one-element tensors, detached).
 #[derive(Clone, Debug)]
 pub struct UpdateMetrics {
-    /// `mean((Q_1 - y)^2)`.
-    pub qf1_loss: Tensor<1>,
-    /// `mean((Q_2 - y)^2)`.
-    pub qf2_loss: Tensor<1>,
-    /// `mean(Q_1(z, a))` over the whole batch.
-    pub qf1_value: Tensor<1>,
-    /// `mean(Q_2(z, a))` over the whole batch.
-    pub qf2_value: Tensor<1>,
+    /// The twin critics' TD losses and values.
+    pub critic: TwinCriticMetrics,
     /// `mean(y)`, the TD target (LOMPO's `agent/Q_target`).
     pub q_target: Tensor<1>,
-    /// `mean_k mean(Q_k(z, a))` over the `B_latent` rows.
-    pub q_real: Tensor<1>,
-    /// `mean_k mean(Q_k(z, a))` over the `B_synthetic` rows.
-    pub q_synthetic: Tensor<1>,
     /// `L_mu`.
     pub actor_loss: Tensor<1>,
     /// Global gradient norm of the critics before clipping (LOMPO's `agent/Q_grad_norm`).
@@ -177,9 +167,7 @@ pub fn update(
     let q_target = y.clone().mean();
     let c = critic_loss(&nets.critic, batch.obs.clone(), batch.actions.clone(), y);
     let a_loss = actor_loss(&nets.actor, &nets.critic, batch.obs.clone());
-    let q_real = twin_mean_rows(&c.q1, &c.q2, 0, n_real);
-    let q_synthetic = twin_mean_rows(&c.q1, &c.q2, n_real, n - n_real);
-    let (qf1_value, qf2_value) = (c.q1.mean().detach(), c.q2.mean().detach());
+    let critic_metrics = c.metrics(n_real);
     let (critic, critic_grad_norm) =
         critic_opt.step(nets.critic.clone(), c.qf1_loss.clone() + c.qf2_loss.clone());
     let (actor, actor_grad_norm) = actor_opt.step(nets.actor.clone(), a_loss.clone());
@@ -187,13 +175,8 @@ pub fn update(
     nets.actor = actor;
     nets.target_critic = polyak_update(nets.target_critic.clone(), &nets.critic, tau);
     UpdateMetrics {
-        qf1_loss: c.qf1_loss.detach(),
-        qf2_loss: c.qf2_loss.detach(),
-        qf1_value,
-        qf2_value,
+        critic: critic_metrics,
         q_target,
-        q_real,
-        q_synthetic,
         actor_loss: a_loss.detach(),
         critic_grad_norm,
         actor_grad_norm,

@@ -96,7 +96,7 @@ impl SacLearner {
         device: &Device,
     ) -> Self {
         let nets = seeded(device, seeds.child("init").seed_u64(), || {
-            SacNets::new(config, obs_dim, action_dim, device)
+            config.nets(obs_dim, action_dim, device)
         });
         Self {
             config: config.clone(),

@@ -13,44 +13,28 @@
 //! CleanRL draws a second sample, which only changes the noise). The target `y` is detached; only the
 //! optimizer's own module is updated by each step (see [`lodac_nn::Adam::step`]).
 
-use lodac_nn::{
-    Adam, Device, Module, TanhGaussianActor, TanhGaussianConfig, Tensor, TwinQ, TwinQConfig,
-    normal_tensor, polyak_update, target_network,
-};
+use lodac_nn::{Adam, Device, Tensor, normal_tensor, polyak_update};
 use rand::rngs::ChaCha8Rng;
 
 use super::config::SacConfig;
-use crate::shared::{Batch, LogScalar, untracked};
-use lodac_nn::burn;
+use crate::shared::{Batch, untracked};
+use crate::twin_q::{SoftActorCriticNets, SoftActorCriticSizes};
 
 /// The networks of SAC.
-#[derive(Module, Debug)]
-pub struct SacNets {
-    /// The policy.
-    pub actor: TanhGaussianActor,
-    /// The two Q networks.
-    pub critic: TwinQ,
-    /// Polyak-averaged copy of `critic` (no gradients).
-    pub target_critic: TwinQ,
-    /// The temperature.
-    pub temperature: LogScalar,
-}
+pub type SacNets = SoftActorCriticNets;
 
-impl SacNets {
-    /// Build for `obs_dim` / `action_dim` from `config`: actor first, then `q1`, `q2` (parameters drawn
-    /// from the backend generator; wrap in [`lodac_nn::seeded`]). The target starts as a copy.
-    pub fn new(config: &SacConfig, obs_dim: usize, action_dim: usize, device: &Device) -> Self {
-        let actor = TanhGaussianConfig::new(obs_dim, config.hidden.clone(), action_dim)
-            .with_log_std_bounds(config.log_std_min, config.log_std_max)
-            .init(device);
-        let critic = TwinQConfig::new(obs_dim, action_dim, config.hidden.clone()).init(device);
-        let target_critic = target_network(&critic);
-        Self {
-            actor,
-            critic,
-            target_critic,
-            temperature: LogScalar::new(config.initial_alpha, device),
-        }
+impl SacConfig {
+    /// SAC's networks for `obs_dim` observations and `action_dim` actions, actor and critics of the
+    /// same `hidden` sizes (see [`SoftActorCriticNets::new`] for the order of the draws).
+    pub fn nets(&self, obs_dim: usize, action_dim: usize, device: &Device) -> SacNets {
+        let sizes = SoftActorCriticSizes {
+            input_dim: obs_dim,
+            action_dim,
+            actor_hidden: &self.hidden,
+            critic_hidden: &self.hidden,
+            log_std_bounds: (self.log_std_min, self.log_std_max),
+        };
+        SoftActorCriticNets::new(&sizes, self.initial_alpha, device)
     }
 }
 
