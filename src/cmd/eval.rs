@@ -6,10 +6,10 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use clap::Args;
-use lodac_algos::offline::{EvalEpisode, agent_checkpoint, evaluate_policy, render_episode};
+use lodac_algos::offline::{EvalEpisode, agent_checkpoint, evaluate_protocol, render_episode};
 use lodac_core::SeedTree;
 use lodac_data::{Histogram, Manifest};
-use lodac_envs::{EnvConfig, episode_seeds};
+use lodac_envs::EnvConfig;
 use lodac_eval::plot::{Marker, histogram_png};
 use lodac_eval::report::{ReturnSummary, summarize};
 use serde::{Deserialize, Serialize};
@@ -156,10 +156,7 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         agent,
     } = load_agent(&args.run, &device)?;
     let model = &trained.model;
-    let reference = manifest.as_ref().and_then(|m| {
-        let r = m.reference_returns;
-        r.random.zip(r.expert)
-    });
+    let reference = manifest.as_ref().and_then(|m| m.reference_returns.pair());
     let out = args.run.join("eval");
     // One evaluator per agent at a time; the lock also clears what a killed one left half-written.
     let _lock = lodac_log::run_dir::lock_folder(&out)?;
@@ -168,18 +165,17 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     for (name, stochastic) in [("deterministic", false), ("stochastic", true)] {
         let mut env = dataset_env(&config, manifest.as_ref(), stochastic);
         env.stochastic_reward.seed = eval_seeds.child("penalty").seed_u64();
-        let reset = episode_seeds(&eval_seeds.child("reset"), args.episodes);
         let mut policy = |feat: &[f32], n: usize| agent.mean_action(feat, n);
-        let episodes = evaluate_policy(
+        let (reset, episodes) = evaluate_protocol(
             model,
             &env,
-            &reset,
-            &eval_seeds.child("posterior"),
+            &eval_seeds,
+            args.episodes,
             &mut policy,
             &device,
         )?;
         let returns: Vec<f64> = episodes.iter().map(|e| e.ret).collect();
-        let summary = summarize(&returns, reference).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let summary = summarize(&returns, reference)?;
         write_outputs(&out.join(name), &env, &episodes, &summary, !args.no_gif)?;
         results.push(RewardEval {
             reward: name.into(),

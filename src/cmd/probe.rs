@@ -6,14 +6,13 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use clap::{Args, Subcommand};
-use lodac_algos::offline::{evaluate_policy, latent_buffer};
+use lodac_algos::offline::{evaluate_protocol, latent_buffer};
 use lodac_algos::probe::{
     BcConfig, ProbeActions, action_sensitivity, behaviour_cloning, position_errors, reward_means,
 };
 use lodac_algos::world_model::{PairMoments, imagine};
 use lodac_core::SeedTree;
 use lodac_data::Dataset;
-use lodac_envs::episode_seeds;
 use lodac_eval::report::summarize;
 use lodac_nn::{Tensor, TensorData};
 use serde::Serialize;
@@ -318,24 +317,15 @@ fn bc(args: &BcArgs) -> anyhow::Result<()> {
     // deterministic return, so both are reported (the penalty does not change the trajectory).
     let stochastic = dataset_is_stochastic(manifest.as_ref());
     let env = dataset_env(&run_config, manifest.as_ref(), stochastic);
-    let reset = episode_seeds(&seeds.child("reset"), args.eval_episodes);
     let mut act = |feat: &[f32], n: usize| policy.act(feat, n);
-    let episodes = evaluate_policy(
-        model,
-        &env,
-        &reset,
-        &seeds.child("posterior"),
-        &mut act,
-        &device,
-    )?;
+    let (_, episodes) =
+        evaluate_protocol(model, &env, &seeds, args.eval_episodes, &mut act, &device)?;
     let returns: Vec<f64> = episodes.iter().map(|e| e.ret_clean).collect();
-    let reference = manifest
-        .as_ref()
-        .and_then(|m| m.reference_returns.random.zip(m.reference_returns.expert));
-    let summary = summarize(&returns, reference).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let reference = manifest.as_ref().and_then(|m| m.reference_returns.pair());
+    let summary = summarize(&returns, reference)?;
     let stochastic_returns: Vec<f64> = episodes.iter().map(|e| e.ret).collect();
     let stochastic_summary = if stochastic {
-        Some(summarize(&stochastic_returns, reference).map_err(|e| anyhow::anyhow!("{e}"))?)
+        Some(summarize(&stochastic_returns, reference)?)
     } else {
         None
     };
@@ -346,8 +336,8 @@ fn bc(args: &BcArgs) -> anyhow::Result<()> {
         .iter()
         .map(|e| e.clean_return().unwrap_or_else(|| e.episode_return()))
         .collect();
-    let data_summary = summarize(&data_returns, None).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let data_stored = summarize(&dataset.returns(), None).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let data_summary = summarize(&data_returns, None)?;
+    let data_stored = summarize(&dataset.returns(), None)?;
     let report = serde_json::json!({
         "world_model": args.model.world_model, "dataset": folder, "seed": args.model.seed,
         "config": config, "fit": fit, "fit_secs": fit_secs,
@@ -430,18 +420,17 @@ fn agent_reward(args: &AgentRewardArgs) -> anyhow::Result<()> {
     let (f, a) = (d + s, model.rssm.action_size());
     let probe_seeds = SeedTree::new(args.seed).child("probe");
     let env = dataset_env(&config, manifest.as_ref(), false);
-    let reset = episode_seeds(&probe_seeds.child("reset"), args.episodes);
     // Every call's features, [N, F] per call: episode i's row t is call t while it runs.
     let mut calls: Vec<Vec<f32>> = Vec::new();
     let mut policy = |feat: &[f32], n: usize| {
         calls.push(feat.to_vec());
         agent.mean_action(feat, n)
     };
-    let episodes = evaluate_policy(
+    let (_, episodes) = evaluate_protocol(
         model,
         &env,
-        &reset,
-        &probe_seeds.child("posterior"),
+        &probe_seeds,
+        args.episodes,
         &mut policy,
         &device,
     )?;

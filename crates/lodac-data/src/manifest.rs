@@ -143,6 +143,13 @@ pub struct ReferenceReturns {
     pub expert: Option<f64>,
 }
 
+impl ReferenceReturns {
+    /// `(random, expert)` when both are known: what normalized scores need.
+    pub fn pair(&self) -> Option<(f64, f64)> {
+        self.random.zip(self.expert)
+    }
+}
+
 /// The SAC behaviour run a dataset was made from (`expert`, `medium`, `expert_replay`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct BehaviourSource {

@@ -32,12 +32,23 @@ pub struct ReturnSummary {
     pub normalized_cvar_0_7: Option<f64>,
 }
 
+/// Why a set of returns has no [`ReturnSummary`] (no returns, or a non-finite one).
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum SummaryError {
+    /// From the mean, spread or extremes.
+    #[error("summarizing the returns: {0}")]
+    Stats(#[from] stats::StatsError),
+    /// From a CVaR.
+    #[error("summarizing the returns: {0}")]
+    Risk(#[from] risk::RiskError),
+}
+
 /// Summarise `returns` (at least one); `reference = (random, expert)` mean returns for the normalized
 /// scores.
 pub fn summarize(
     returns: &[f64],
     reference: Option<(f64, f64)>,
-) -> Result<ReturnSummary, Box<dyn std::error::Error + Send + Sync>> {
+) -> Result<ReturnSummary, SummaryError> {
     let mean = stats::mean(returns)?;
     let cvar = CVAR_LEVELS
         .iter()

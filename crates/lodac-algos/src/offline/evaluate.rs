@@ -95,6 +95,30 @@ pub struct EvalEpisode {
     pub physics: Vec<Vec<f64>>,
 }
 
+/// The evaluation protocol of every command (`eval`, the probes): `episodes` episodes whose reset
+/// seeds are `seeds.child("reset")`'s first `episodes` indices and whose posterior noise is
+/// `seeds.child("posterior")`'s, through [`evaluate_policy`]. Returns the reset seeds with the
+/// episodes.
+pub fn evaluate_protocol(
+    model: &WorldModel,
+    env: &EnvConfig,
+    seeds: &SeedTree,
+    episodes: usize,
+    policy: &mut dyn FnMut(&[f32], usize) -> Vec<f32>,
+    device: &Device,
+) -> Result<(Vec<u64>, Vec<EvalEpisode>), EnvError> {
+    let reset = lodac_envs::episode_seeds(&seeds.child("reset"), episodes);
+    let episodes = evaluate_policy(
+        model,
+        env,
+        &reset,
+        &seeds.child("posterior"),
+        policy,
+        device,
+    )?;
+    Ok((reset, episodes))
+}
+
 /// Run one episode per reset seed in `seeds`, all in lockstep: the filter and the policy see the batch
 /// of running episodes at once. Each episode's posterior noise has its own stream,
 /// `noise_seeds.index(i)`, so an episode's numbers do not depend on which others run with it.

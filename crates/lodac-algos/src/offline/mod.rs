@@ -5,7 +5,8 @@
 //! - [`OfflineConfig`] — the `[agent]` section: iterations, updates per iteration, rollouts, buffers.
 //! - [`latent_buffer`] — `B_latent` (lines 4-7); [`synthetic_rollout`] and [`push_rollout`] —
 //!   `B_synthetic` (lines 8-16 and 23-31).
-//! - [`LatentFilter`], [`evaluate_policy`] — acting from pixels in the real environment.
+//! - [`LatentFilter`], [`evaluate_policy`], [`evaluate_protocol`] — acting from pixels in the real
+//!   environment.
 //! - [`train_offline`] — the loop of lines 17-31 with evaluation and exact resume.
 
 mod buffers;
@@ -15,5 +16,5 @@ mod train;
 
 pub use buffers::{RolloutPolicy, latent_buffer, push_rollout, synthetic_rollout};
 pub use config::OfflineConfig;
-pub use evaluate::{EvalEpisode, LatentFilter, evaluate_policy, render_episode};
+pub use evaluate::{EvalEpisode, LatentFilter, evaluate_policy, evaluate_protocol, render_episode};
 pub use train::{OfflineRun, OfflineState, OfflineSummary, agent_checkpoint, train_offline};
