@@ -65,21 +65,34 @@ where
             .map(|i| rollout(&make_env, make_policy(i), seeds.index(i).seed_u64()))
             .collect();
         next += batch;
-        for result in results {
-            let mut episode = result?;
-            if total >= transitions {
-                break;
-            }
-            let room = transitions - total;
-            if episode.transitions() > room {
-                episode.truncate(room + 1);
-            }
-            total += episode.transitions();
-            episodes.push(episode);
-        }
+        total = keep_within(&mut episodes, results, total, transitions)?;
         progress(total);
     }
     Ok(episodes)
+}
+
+/// Append `results` in order to `episodes`, which hold `total` transitions, until they hold
+/// `transitions`: the episode that crosses the budget is truncated to fit, the ones after it are
+/// dropped. Every result is checked, so an error is never hidden by the budget. Returns the new total.
+fn keep_within(
+    episodes: &mut Vec<Episode>,
+    results: Vec<Result<Episode, DataError>>,
+    mut total: usize,
+    transitions: usize,
+) -> Result<usize, DataError> {
+    for result in results {
+        let mut episode = result?;
+        if total >= transitions {
+            continue;
+        }
+        let room = transitions - total;
+        if episode.transitions() > room {
+            episode.truncate(room + 1);
+        }
+        total += episode.transitions();
+        episodes.push(episode);
+    }
+    Ok(total)
 }
 
 /// A recorded trajectory to turn into an [`Episode`] by re-rendering (the training episodes of a SAC
@@ -226,18 +239,7 @@ where
                 rerender_episode(env.as_mut(), rec)
             })
             .collect();
-        for result in results {
-            if total >= transitions {
-                break;
-            }
-            let mut episode = result?;
-            let room = transitions - total;
-            if episode.transitions() > room {
-                episode.truncate(room + 1);
-            }
-            total += episode.transitions();
-            episodes.push(episode);
-        }
+        total = keep_within(&mut episodes, results, total, transitions)?;
         progress(total);
         if total >= transitions {
             break;

@@ -31,14 +31,10 @@ pub fn env_batch(
         ..WmBatch::default()
     };
     for b in 0..batch {
+        // Row b's r-th reset.
+        let reset_seed = |r: u64| seeds.child("reset").index(b as u64).index(r).seed_u64();
         let mut resets = 0u64;
-        let mut obs = env.reset(
-            seeds
-                .child("reset")
-                .index(b as u64)
-                .index(resets)
-                .seed_u64(),
-        )?;
+        let mut obs = env.reset(reset_seed(resets))?;
         let mut first = true;
         for _ in 0..seq_len {
             if first {
@@ -57,13 +53,7 @@ pub fn env_batch(
             out.is_first.push(false);
             if step.done() {
                 resets += 1;
-                obs = env.reset(
-                    seeds
-                        .child("reset")
-                        .index(b as u64)
-                        .index(resets)
-                        .seed_u64(),
-                )?;
+                obs = env.reset(reset_seed(resets))?;
                 first = true;
             } else {
                 obs = step.obs;
