@@ -12,7 +12,6 @@ use lodac_algos::{AlgoConfigs, LatentAgent};
 use lodac_core::SeedTree;
 use lodac_data::Manifest;
 use lodac_envs::EnvConfig;
-use lodac_log::run_dir::RunDir;
 use lodac_log::{Metrics, Progress};
 use serde::{Deserialize, Serialize};
 
@@ -182,7 +181,6 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<PathBuf> {
         config.run.seed
     );
     let dir = args.run.dir(&config.run.runs_dir, &name);
-    let command_line = std::env::args().collect::<Vec<_>>().join(" ");
     // `agent.iterations` may grow on --resume: Algorithm 1 continues from the checkpoint, and each
     // iteration draws from its own streams (`batches.index(i)`, `rollout.index(i)`). The algorithm's
     // learning rates may change too, to continue a run that diverged from its last good checkpoint.
@@ -199,15 +197,8 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<PathBuf> {
     );
     resumable.dedup();
     let resumable: Vec<&str> = resumable.iter().map(String::as_str).collect();
-    let run_dir = RunDir::open_extendable(
-        &dir,
-        args.run.reuse(),
-        &resolved.to_toml(),
-        &command_line,
-        &crate::version::build_info(),
-        &resumable,
-        crate::config::RENAMED_KEYS,
-    )?;
+    let run_dir =
+        crate::cmd::open_run_dir(&dir, args.run.reuse(), &resolved.to_toml(), &resumable)?;
     let inputs = AgentInputs {
         algo: args.algo,
         world_model: std::fs::canonicalize(&args.world_model)?,

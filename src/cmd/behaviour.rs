@@ -10,7 +10,6 @@ use lodac_algos::MetricSink;
 use lodac_algos::sac::{EPISODE_RETURN_TAG, OLD_EPISODE_RETURN_TAG, TrainOptions, train};
 use lodac_core::SeedTree;
 use lodac_log::jsonl::{JSONL_FILE, last_value};
-use lodac_log::run_dir::RunDir;
 use lodac_log::{Metrics, Progress};
 
 use crate::cli::{ConfigArgs, RunArgs};
@@ -101,17 +100,7 @@ pub fn train_command(mut args: TrainArgs) -> anyhow::Result<()> {
         &format!("behaviour-{}-seed{}", args.task, config.run.seed),
     );
     let reuse = args.run.reuse();
-    let command_line = std::env::args().collect::<Vec<_>>().join(" ");
-    // A run made before a key was renamed stores the old name: compare it under the new one.
-    let run_dir = RunDir::open_extendable(
-        &dir,
-        reuse,
-        &config_toml,
-        &command_line,
-        &crate::version::build_info(),
-        &[],
-        crate::config::RENAMED_KEYS,
-    )?;
+    let run_dir = crate::cmd::open_run_dir(&dir, reuse, &config_toml, &[])?;
     let resume_file = run_dir.checkpoints().join("resume.safetensors");
     let resume = run_dir.resumed() && resume_file.is_file();
     let checkpoint_step = if resume {

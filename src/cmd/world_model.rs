@@ -10,7 +10,6 @@ use anyhow::Context;
 use clap::{Args, Subcommand};
 use lodac_algos::world_model::{WmBatch, WmMetrics, WorldModelLearner, num_params, open_loop};
 use lodac_core::SeedTree;
-use lodac_log::run_dir::RunDir;
 use lodac_log::{Metrics, Progress};
 
 use crate::cli::{ConfigArgs, RunArgs};
@@ -271,20 +270,16 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
         config.run.seed
     );
     let dir = args.run.dir(&config.run.runs_dir, &default_name);
-    let command_line = std::env::args().collect::<Vec<_>>().join(" ");
     // `world_model.steps` may grow on --resume: the loop continues from the checkpoint, and every
     // update draws its batch from its own stream (`step.index(n)`), so the extended run equals one
     // configured with the longer length from the start.
-    let run_dir = RunDir::open_extendable(
+    let run_dir = crate::cmd::open_run_dir(
         &dir,
         args.run.reuse(),
         &resolved.to_toml(),
-        &command_line,
-        &crate::version::build_info(),
         // The learning rate may change too, to continue a run that diverged from its last good
         // checkpoint.
         &["world_model.steps", "world_model.lr"],
-        crate::config::RENAMED_KEYS,
     )?;
     run_dir.write(
         "dataset.txt",

@@ -6,8 +6,6 @@ use crate::common;
 
 use common::{lodac, ok, stderr, stdout};
 
-use std::path::Path;
-
 #[test]
 fn trains_an_agent_and_evaluates_it_from_pixels() {
     let tmp = tempfile::tempdir().expect("tempdir");
