@@ -695,7 +695,12 @@ where
     }
     let text = toml::to_string(&table).map_err(|e| ConfigError::Invalid(e.to_string()))?;
     let value: T = toml::from_str(&text).map_err(|e| {
-        // Only compound keys (tagged enums) reach this check; name those the layers set.
+        // A value that passed the schema's checks but not its type's own parsing (a device name):
+        // the layered key that fails alone over the defaults is the one to name.
+        if let Some(err) = first_failing_key::<T>(&defaults.table, &table, &origins) {
+            return err;
+        }
+        // Compound keys (tagged enums) reach this check too; name those the layers set.
         let compound: Vec<String> = origins
             .iter()
             .filter(|(k, o)| {
@@ -721,6 +726,35 @@ where
         schema,
         renamed_uses,
     })
+}
+
+/// The first key set by a layer (not a default) whose value alone, over the defaults, fails `T`'s
+/// deserialization, as a [`ConfigError::NotAllowed`] naming the key, the value and its layer.
+fn first_failing_key<T: DeserializeOwned>(
+    defaults: &Table,
+    merged: &Table,
+    origins: &BTreeMap<String, Source>,
+) -> Option<ConfigError> {
+    origins
+        .iter()
+        .filter(|(_, origin)| **origin != Source::Default)
+        .find_map(|(key, origin)| {
+            let value = lookup(merged, key)?;
+            if value.is_table() {
+                return None;
+            }
+            let mut alone = defaults.clone();
+            let parts: Vec<&str> = key.split('.').collect();
+            insert_path(&mut alone, &parts, value.clone());
+            let text = toml::to_string(&alone).ok()?;
+            let e = toml::from_str::<T>(&text).err()?;
+            Some(ConfigError::NotAllowed {
+                key: key.clone(),
+                value: value.to_string(),
+                allowed: e.message().trim_end().to_string(),
+                origin: origin.clone(),
+            })
+        })
 }
 
 impl<T: Serialize> Resolved<T> {
@@ -889,6 +923,61 @@ mod tests {
         fn default() -> Self {
             Measure::Cvar { alpha: 0.7 }
         }
+    }
+
+    /// A section with a string its type parses itself (as `run.device` is), beside a plain key.
+    #[derive(Serialize, Deserialize, JsonSchema, Debug, PartialEq, Default)]
+    #[serde(default, deny_unknown_fields)]
+    struct WithParsed {
+        /// Section.
+        run: WithParsedRun,
+    }
+
+    #[derive(Serialize, Deserialize, JsonSchema, Debug, PartialEq, Default)]
+    #[serde(default, deny_unknown_fields)]
+    struct WithParsedRun {
+        /// `even:N`, N even.
+        #[serde(with = "even")]
+        #[schemars(with = "String")]
+        slot: u32,
+        /// Anything.
+        seed: u64,
+    }
+
+    mod even {
+        use serde::{Deserialize, Deserializer, Serializer};
+
+        pub fn serialize<S: Serializer>(n: &u32, s: S) -> Result<S::Ok, S::Error> {
+            s.serialize_str(&format!("even:{n}"))
+        }
+
+        pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<u32, D::Error> {
+            let text = String::deserialize(d)?;
+            text.strip_prefix("even:")
+                .and_then(|n| n.parse::<u32>().ok())
+                .filter(|n| n % 2 == 0)
+                .ok_or_else(|| {
+                    serde::de::Error::custom(format!("`{text}` is not `even:N` with N even"))
+                })
+        }
+    }
+
+    #[test]
+    fn a_value_its_type_refuses_is_named_with_its_key_and_layer() {
+        let set = |e: &str| Layer::from_set(e).expect("set");
+        let r = resolve::<WithParsed>(&[set(r#"run.slot="even:4""#)]).expect("resolves");
+        assert_eq!(r.value.run.slot, 4);
+        let err = resolve::<WithParsed>(&[set("run.seed=3"), set(r#"run.slot="even:3""#)])
+            .expect_err("odd");
+        let text = err.to_string();
+        assert!(
+            text.starts_with(
+                "config key `run.slot` in --set run.slot=\"even:3\" has value \"even:3\""
+            ),
+            "{text}"
+        );
+        assert!(text.contains("is not `even:N` with N even"), "{text}");
+        assert!(!text.contains("TOML parse error"), "{text}");
     }
 
     #[test]
