@@ -92,6 +92,11 @@ pub struct RunConfig {
     pub seed: u64,
     /// Folder under which `runs/<name>/` run directories are created when `--run-dir` is not given.
     pub runs_dir: String,
+    /// The tensor backend: `flex` (burn's CPU backend, in every build), `wgpu` (wgpu's default
+    /// adapter) or `wgpu:N` (the N-th discrete GPU; both need a build with `--features wgpu`). Not
+    /// in any stage address, and a `--resume` may change it: the same run may continue on another
+    /// device (the numbers then differ in their last bits).
+    pub device: lodac_nn::BackendKind,
 }
 
 impl Default for RunConfig {
@@ -99,6 +104,7 @@ impl Default for RunConfig {
         Self {
             seed: 0,
             runs_dir: "runs".into(),
+            device: lodac_nn::BackendKind::Flex,
         }
     }
 }
@@ -194,6 +200,18 @@ pub fn resolve_args(args: &ConfigArgs) -> anyhow::Result<Resolved<LodacConfig>> 
     }
     apply_log_settings(&resolved.value);
     Ok(resolved)
+}
+
+/// The device of `run.device` in `config` (autodiff-enabled), or an error that says why it cannot run
+/// here.
+pub fn device_of(config: &LodacConfig) -> anyhow::Result<lodac_nn::Device> {
+    Ok(config.run.device.device()?)
+}
+
+/// The device a run directory was made for (its `config.toml`'s `run.device`): where its checkpoints
+/// are evaluated and probed.
+pub fn run_device(run_dir: &std::path::Path) -> anyhow::Result<lodac_nn::Device> {
+    device_of(&load_run_config(run_dir)?)
 }
 
 /// The configuration a run directory was made with (its `config.toml`).

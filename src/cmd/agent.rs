@@ -165,7 +165,7 @@ impl lodac_algos::MetricSink for Sink {
 pub fn train(args: &TrainArgs) -> anyhow::Result<PathBuf> {
     let resolved = resolve_args(&args.config)?;
     let config = resolved.value.clone();
-    let device = lodac_nn::default_device();
+    let device = crate::config::device_of(&config)?;
     let trained = crate::cmd::world_model::load_trained(&args.world_model, &device)?;
     let dataset_dir = args
         .dataset

@@ -94,6 +94,8 @@ pub fn train_command(mut args: TrainArgs) -> anyhow::Result<()> {
     args.config.set.push(format!("env.task={}", args.task));
     let resolved = resolve_args(&args.config)?;
     let config = resolved.value.clone();
+    // Before any folder is made: a device this build or machine lacks is an error.
+    let device = crate::config::device_of(&config)?;
     let config_toml = resolved.to_toml();
     let dir = args.run.dir(
         &config.run.runs_dir,
@@ -139,7 +141,6 @@ pub fn train_command(mut args: TrainArgs) -> anyhow::Result<()> {
             Err(e) => tracing::warn!("{e:#}"),
         }
     }
-    let device = lodac_nn::default_device();
     let result = train(&options, &sac_seeds, &device, &mut sink);
     sink.progress.finish();
     run_dir.write_seeds(&seeds)?;

@@ -124,7 +124,7 @@ fn build(
     table: &toml::Table,
     task: &lodac_envs::TaskInfo,
 ) -> anyhow::Result<(serde_json::Value, Step)> {
-    let device = lodac_nn::default_device();
+    let device = crate::config::device_of(config)?;
     let seeds = SeedTree::new(0);
     let mut rng = seeds.child("bench-data").rng();
     let act = task.action_dim;

@@ -147,7 +147,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
 /// Evaluate an agent run and write `eval/` in it; returns the report.
 pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     anyhow::ensure!(args.episodes >= 1, "--episodes must be >= 1");
-    let device = lodac_nn::default_device();
+    let device = crate::config::run_device(&args.run)?;
     let LoadedAgent {
         inputs,
         config,

@@ -222,6 +222,8 @@ pub fn plan(args: &PipelineArgs) -> anyhow::Result<Plan> {
     lodac_envs::task_info(&args.task)?;
     let layers = with_task(&args.config, &args.task);
     let config: LodacConfig = resolve_args(&layers)?.value;
+    // A device this build or machine lacks is an error before any stage starts.
+    crate::config::device_of(&config)?;
     let root = PathBuf::from(&config.run.runs_dir).join("pipeline");
     let p = &config.pipeline;
     let seed = config.run.seed;

@@ -166,7 +166,7 @@ fn write_model_report(
 }
 
 fn actions(args: &ActionsArgs) -> anyhow::Result<()> {
-    let device = lodac_nn::default_device();
+    let device = crate::config::run_device(&args.model.world_model)?;
     let (trained, dataset, folder) = open(&args.model, &device)?;
     let seeds = SeedTree::new(args.model.seed).child("probe_actions");
     let result = action_sensitivity(
@@ -231,7 +231,7 @@ fn actions(args: &ActionsArgs) -> anyhow::Result<()> {
 }
 
 fn position(args: &PositionArgs) -> anyhow::Result<()> {
-    let device = lodac_nn::default_device();
+    let device = crate::config::run_device(&args.model.world_model)?;
     let (trained, dataset, folder) = open(&args.model, &device)?;
     let seeds = SeedTree::new(args.model.seed).child("probe_position");
     let result = position_errors(
@@ -282,7 +282,7 @@ fn bc(args: &BcArgs) -> anyhow::Result<()> {
         !args.hidden.is_empty() && !args.hidden.contains(&0),
         "--hidden needs at least one width, each >= 1"
     );
-    let device = lodac_nn::default_device();
+    let device = crate::config::run_device(&args.model.world_model)?;
     let (trained, dataset, folder) = open(&args.model, &device)?;
     let seeds = SeedTree::new(args.model.seed).child("probe_bc");
     let model = &trained.model;
@@ -407,7 +407,7 @@ fn agent_reward(args: &AgentRewardArgs) -> anyhow::Result<()> {
         args.episodes >= 1 && args.horizon >= 1,
         "--episodes and --horizon must be >= 1"
     );
-    let device = lodac_nn::default_device();
+    let device = crate::config::run_device(&args.run)?;
     let LoadedAgent {
         inputs,
         config,

@@ -152,7 +152,7 @@ pub fn load_with_dataset(
 }
 
 fn eval(args: EvalArgs) -> anyhow::Result<()> {
-    let device = lodac_nn::default_device();
+    let device = crate::config::run_device(&args.run)?;
     let (trained, dataset, folder) =
         load_with_dataset(&args.run, args.dataset.as_deref(), &device)?;
     anyhow::ensure!(
@@ -260,6 +260,8 @@ pub fn checkpoint_path(run_dir: &Path) -> PathBuf {
 pub fn train(args: TrainArgs) -> anyhow::Result<()> {
     let resolved = resolve_args(&args.config)?;
     let config = resolved.value.clone();
+    // Before the dataset is read or any folder made: a device this build or machine lacks is an error.
+    let device = crate::config::device_of(&config)?;
     let wm = config.world_model.clone();
     let dataset = lodac_algos::datasets::load_dataset(&args.dataset)?;
     let default_name = format!(
@@ -294,7 +296,6 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
 
     let seeds = SeedTree::new(config.run.seed);
     let wm_seeds = seeds.child("world_model");
-    let device = lodac_nn::default_device();
     let mut learner = lodac_nn::seeded(&device, wm_seeds.child("init").seed_u64(), || {
         WorldModelLearner::new(wm.clone(), dataset.action_dim(), &device)
     })?;

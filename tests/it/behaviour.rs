@@ -116,6 +116,15 @@ fn behaviour_train_writes_a_run_directory_and_resumes() {
     assert!(out.status.success(), "{}", text(&out));
     assert!(text(&out).contains("(0 this run"), "{}", text(&out));
 
+    // A run written before `run.device` existed has no such key, and still resumes.
+    let config_path = run.join("config.toml");
+    let stored = std::fs::read_to_string(&config_path).expect("config");
+    let without_device = stored.replace("device = \"flex\"\n", "");
+    assert_ne!(without_device, stored, "the run stored its device");
+    std::fs::write(&config_path, without_device).expect("write config");
+    let out = train(&run, &["--resume"]);
+    assert!(out.status.success(), "{}", text(&out));
+
     // --force starts over.
     let out = train(&run, &["--force"]);
     assert!(out.status.success(), "{}", text(&out));

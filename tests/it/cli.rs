@@ -462,3 +462,81 @@ fn bench_times_each_step_and_writes_the_shapes_the_peer_reads() {
         &["unknown step `ppo`", "world-model", "lodac-o"],
     );
 }
+
+/// `run.device` names the backend; one this build lacks (`wgpu` without `--features wgpu`) is refused
+/// with how to get it, before any stage starts or any folder is made, and a name that is no device
+/// is named with the `--set` that gave it.
+#[cfg(not(feature = "wgpu"))]
+#[test]
+fn a_device_this_build_lacks_is_refused_before_anything_is_written() {
+    use common::fails_with;
+    fails_with(
+        &[
+            "config",
+            "show",
+            "--preset",
+            "debug",
+            "--set",
+            "run.device=gpu",
+        ],
+        &[
+            "config key `run.device` in --set run.device=gpu",
+            "expected `flex`, `wgpu`, `wgpu:N` or `cuda:N`",
+        ],
+    );
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let runs = tmp.path().join("runs");
+    let runs_dir = format!("run.runs_dir={}", runs.display());
+    let wgpu = ["device `wgpu`", "--features wgpu"];
+    fails_with(
+        &[
+            "pipeline",
+            "--task",
+            "point_mass_risky",
+            "--preset",
+            "debug",
+            "--set",
+            &runs_dir,
+            "--set",
+            "run.device=wgpu",
+        ],
+        &wgpu,
+    );
+    let run = tmp.path().join("sac");
+    fails_with(
+        &[
+            "behaviour",
+            "train",
+            "--task",
+            "point_mass_risky",
+            "--steps",
+            "10",
+            "--preset",
+            "debug",
+            "--set",
+            "run.device=wgpu",
+            "--run-dir",
+            run.to_str().expect("utf-8"),
+        ],
+        &wgpu,
+    );
+    assert!(!runs.exists(), "the pipeline made {}", runs.display());
+    assert!(!run.exists(), "behaviour train made {}", run.display());
+    fails_with(
+        &[
+            "behaviour",
+            "train",
+            "--task",
+            "point_mass_risky",
+            "--steps",
+            "10",
+            "--preset",
+            "debug",
+            "--set",
+            "run.device=cuda:0",
+            "--run-dir",
+            run.to_str().expect("utf-8"),
+        ],
+        &["device `cuda:0`", "downloads LLVM"],
+    );
+}

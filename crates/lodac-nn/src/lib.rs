@@ -4,8 +4,8 @@
 //! depends on `burn` directly (it is re-exported as [`burn`] for deriving modules). What is here is what
 //! burn 0.22 lacks or sets differently from PyTorch, which the paper's reference code uses:
 //!
-//! - [`device`] — backend selection ([`BackendKind`]: pure-Rust CPU `flex`; no CUDA feature yet, see
-//!   [`device`]) and [`seed`].
+//! - [`device`] — backend selection ([`BackendKind`]: pure-Rust CPU `flex`, or wgpu's GPU backend with
+//!   the `wgpu` feature; no CUDA, see [`device`]) and [`seed`].
 //! - [`mlp`] — [`Mlp`] with PyTorch-default initialisation and optional LayerNorm.
 //! - [`optim`] — [`Adam`] with PyTorch's defaults (eps 1e-8, not burn's 1e-5) and *global-norm* gradient
 //!   clipping (burn clips per parameter only), one call per update.
@@ -91,7 +91,9 @@ pub use conv::{
     ConvDecoder, ConvDecoderConfig, ConvEncoder, ConvEncoderConfig, images_to_tensor,
     tensor_to_images,
 };
-pub use device::{BackendKind, BackendUnavailable, default_device, init_params, seed, seeded};
+pub use device::{
+    BackendKind, BackendUnavailable, UnknownDevice, default_device, init_params, seed, seeded,
+};
 pub use gaussian::{gaussian_kl, gaussian_log_prob, unit_gaussian_log_prob};
 pub use gru::{GruCell, GruCellConfig};
 pub use iqn::{IqnCritic, IqnCriticConfig, TwinLayerNorm, TwinLinear};
