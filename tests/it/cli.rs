@@ -503,8 +503,9 @@ fn a_device_this_build_lacks_is_refused_before_anything_is_written() {
         &wgpu,
     );
     let run = tmp.path().join("sac");
-    fails_with(
-        &[
+    let run_arg = run.to_str().expect("utf-8");
+    let behaviour = |device: &str| -> Vec<String> {
+        [
             "behaviour",
             "train",
             "--task",
@@ -514,29 +515,20 @@ fn a_device_this_build_lacks_is_refused_before_anything_is_written() {
             "--preset",
             "debug",
             "--set",
-            "run.device=wgpu",
+            device,
             "--run-dir",
-            run.to_str().expect("utf-8"),
-        ],
-        &wgpu,
-    );
+            run_arg,
+        ]
+        .map(String::from)
+        .to_vec()
+    };
+    let args = behaviour("run.device=wgpu");
+    fails_with(&args.iter().map(String::as_str).collect::<Vec<_>>(), &wgpu);
     assert!(!runs.exists(), "the pipeline made {}", runs.display());
     assert!(!run.exists(), "behaviour train made {}", run.display());
+    let args = behaviour("run.device=cuda:0");
     fails_with(
-        &[
-            "behaviour",
-            "train",
-            "--task",
-            "point_mass_risky",
-            "--steps",
-            "10",
-            "--preset",
-            "debug",
-            "--set",
-            "run.device=cuda:0",
-            "--run-dir",
-            run.to_str().expect("utf-8"),
-        ],
+        &args.iter().map(String::as_str).collect::<Vec<_>>(),
         &["device `cuda:0`", "downloads LLVM"],
     );
 }
