@@ -412,21 +412,15 @@ mod tests {
     #[test]
     fn independent_of_thread_count() {
         let seeds = SeedTree::new(2);
-        let one = rayon::ThreadPoolBuilder::new()
-            .num_threads(1)
-            .build()
-            .expect("pool");
-        let a = one
-            .install(|| collect_episodes(make, policy, 23, &seeds))
-            .expect("a");
-        let three = rayon::ThreadPoolBuilder::new()
-            .num_threads(3)
-            .build()
-            .expect("pool");
-        let b = three
-            .install(|| collect_episodes(make, policy, 23, &seeds))
-            .expect("b");
-        assert_eq!(a, b);
+        let on_threads = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("pool")
+                .install(|| collect_episodes(make, policy, 23, &seeds))
+                .expect("episodes")
+        };
+        assert_eq!(on_threads(1), on_threads(3));
         let mean = mean_return(make, policy, 4, &seeds).expect("mean");
         // Episode i earns 5 * 0.1 i; mean over i = 0..4 is 0.75.
         assert!((mean - 0.75).abs() < 1e-6, "{mean}");
