@@ -35,6 +35,7 @@ steps_per_iteration=$(python3 -c 'import sys,tomllib; print(tomllib.load(open(sy
 base_iterations=$(python3 -c 'import sys,tomllib; print(tomllib.load(open(sys.argv[1], "rb"))["agent"]["iterations"])' "$source_run/config.toml")
 if [[ ! -d "$run" ]]; then
   mkdir -p runs/walker-budget
+  rm -rf "$run.tmp"  # a copy a kill interrupted
   cp -r "$source_run" "$run.tmp"
   mv "$run.tmp/eval" "$run.tmp/eval-$((base_iterations * steps_per_iteration))"
   mv "$run.tmp" "$run"
