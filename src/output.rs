@@ -3,11 +3,11 @@
 //! `println!` panics when stdout's reader has gone (`lodac env list | head -1`, `lodac experiment
 //! status ... | less` quit early): Rust ignores `SIGPIPE`, so the write returns `EPIPE`, and
 //! `println!` turns that into "failed printing to stdout" with a backtrace hint. Every command prints
-//! through [`outln!`] and [`out!`] instead. On a broken pipe the process exits at once with status
-//! 141 (`128 + SIGPIPE`), as a C tool killed by the signal would, so shells and `set -o pipefail`
-//! see what they see for `cat`; any other write error (a full disk behind `> file`) is named on
-//! stderr with exit status 1. Nothing is lost either way: stdout only carries reports whose files
-//! are already written.
+//! through this module's `outln!` and `out!` instead. On a broken pipe the process exits at once with
+//! status 141 (`128 + SIGPIPE`), as a C tool killed by the signal would, so shells and
+//! `set -o pipefail` see what they see for `cat`; any other write error (a full disk behind `> file`)
+//! is named on stderr with exit status 1. Nothing is lost either way: stdout only carries reports
+//! whose files are already written.
 
 use std::fmt::Arguments;
 use std::io::{self, Write};
@@ -27,14 +27,14 @@ pub fn write(args: Arguments<'_>) {
     }
 }
 
-/// `print!` through [`write`].
+/// `print!` through [`write()`].
 macro_rules! out {
     ($($arg:tt)*) => {
         $crate::output::write(format_args!($($arg)*))
     };
 }
 
-/// `println!` through [`write`].
+/// `println!` through [`write()`].
 macro_rules! outln {
     () => {
         $crate::output::write(format_args!("\n"))

@@ -7,7 +7,7 @@
 //! - `expert`: the final policy of a SAC behaviour run (the last entry of `checkpoints/policies.json`),
 //!   rolled out.
 //! - `medium`: the run's saved checkpoint whose evaluation return is closest to half the expert's
-//!   ([`select_medium`](crate::sac::run::select_medium); App. B: "training stopped when it achieves
+//!   ([`crate::sac::run::select_medium`]; App. B: "training stopped when it achieves
 //!   about the half performance of the expert"), rolled out.
 //! - `expert_replay`: episodes of the expert's training run itself (App. B: "sampled from the expert
 //!   policy during the training"), i.e. the recorded training episodes `episodes/train-*.json`,
@@ -498,7 +498,7 @@ pub fn make_dataset(
     })
 }
 
-/// Load the dataset folder `dir` ([`Dataset::load`]) and refuse it if its manifest records another
+/// Load the dataset folder `dir` ([`Dataset::load`](lodac_data::Dataset::load)) and refuse it if its manifest records another
 /// revision of its task than this build's ([`check_task_revision`]).
 pub fn load_dataset(dir: &Path) -> anyhow::Result<lodac_data::Dataset> {
     let dataset = lodac_data::Dataset::load(dir)?;
