@@ -105,12 +105,16 @@ pub struct LoadedAgent {
     pub manifest: Option<Manifest>,
     /// The agent, loaded from `checkpoints/agent.safetensors`.
     pub agent: Box<dyn LatentAgent>,
+    /// The device of its `run.device`, where the agent and its world model were loaded.
+    pub device: lodac_nn::Device,
 }
 
-/// Load the agent of a `lodac agent train` run directory, its world model and its dataset's manifest.
-pub fn load_agent(run: &Path, device: &lodac_nn::Device) -> anyhow::Result<LoadedAgent> {
+/// Load the agent of a `lodac agent train` run directory, its world model and its dataset's manifest,
+/// on the device its configuration names.
+pub fn load_agent(run: &Path) -> anyhow::Result<LoadedAgent> {
     let inputs = read_inputs(run)?;
     let config = crate::config::load_run_config(run)?;
+    let device = &crate::config::device_of(&config)?;
     let trained = crate::cmd::world_model::load_trained(&inputs.world_model, device)?;
     let manifest_path = inputs.dataset.join("manifest.json");
     let manifest = if manifest_path.is_file() {
@@ -134,6 +138,7 @@ pub fn load_agent(run: &Path, device: &lodac_nn::Device) -> anyhow::Result<Loade
         trained,
         manifest,
         agent,
+        device: device.clone(),
     })
 }
 
@@ -147,14 +152,14 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
 /// Evaluate an agent run and write `eval/` in it; returns the report.
 pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     anyhow::ensure!(args.episodes >= 1, "--episodes must be >= 1");
-    let device = crate::config::run_device(&args.run)?;
     let LoadedAgent {
         inputs,
         config,
         trained,
         manifest,
         agent,
-    } = load_agent(&args.run, &device)?;
+        device,
+    } = load_agent(&args.run)?;
     let model = &trained.model;
     let reference = manifest.as_ref().and_then(|m| m.reference_returns.pair());
     let out = args.run.join("eval");

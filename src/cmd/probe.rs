@@ -134,11 +134,14 @@ pub fn run(command: ProbeCommand) -> anyhow::Result<()> {
 }
 
 /// The probed model and its dataset (`--dataset`, or the training data), checked.
+/// The world model of `args` on the device its run names, with its dataset and the dataset's folder.
 fn open(
     args: &ModelArgs,
-    device: &lodac_nn::Device,
-) -> anyhow::Result<(TrainedWorldModel, Dataset, PathBuf)> {
-    load_with_dataset(&args.world_model, args.dataset.as_deref(), device)
+) -> anyhow::Result<(lodac_nn::Device, TrainedWorldModel, Dataset, PathBuf)> {
+    let device = crate::config::run_device(&args.world_model)?;
+    let (trained, dataset, folder) =
+        load_with_dataset(&args.world_model, args.dataset.as_deref(), &device)?;
+    Ok((device, trained, dataset, folder))
 }
 
 /// Write `value` as `dir/probe/{name}.json`; returns the path.
@@ -166,8 +169,7 @@ fn write_model_report(
 }
 
 fn actions(args: &ActionsArgs) -> anyhow::Result<()> {
-    let device = crate::config::run_device(&args.model.world_model)?;
-    let (trained, dataset, folder) = open(&args.model, &device)?;
+    let (device, trained, dataset, folder) = open(&args.model)?;
     let seeds = SeedTree::new(args.model.seed).child("probe_actions");
     let result = action_sensitivity(
         &trained.model,
@@ -231,8 +233,7 @@ fn actions(args: &ActionsArgs) -> anyhow::Result<()> {
 }
 
 fn position(args: &PositionArgs) -> anyhow::Result<()> {
-    let device = crate::config::run_device(&args.model.world_model)?;
-    let (trained, dataset, folder) = open(&args.model, &device)?;
+    let (device, trained, dataset, folder) = open(&args.model)?;
     let seeds = SeedTree::new(args.model.seed).child("probe_position");
     let result = position_errors(
         &trained.model,
@@ -282,8 +283,7 @@ fn bc(args: &BcArgs) -> anyhow::Result<()> {
         !args.hidden.is_empty() && !args.hidden.contains(&0),
         "--hidden needs at least one width, each >= 1"
     );
-    let device = crate::config::run_device(&args.model.world_model)?;
-    let (trained, dataset, folder) = open(&args.model, &device)?;
+    let (device, trained, dataset, folder) = open(&args.model)?;
     let seeds = SeedTree::new(args.model.seed).child("probe_bc");
     let model = &trained.model;
     let mut bar = lodac_log::Progress::new(dataset.num_episodes() as u64, "B_latent");
@@ -407,14 +407,14 @@ fn agent_reward(args: &AgentRewardArgs) -> anyhow::Result<()> {
         args.episodes >= 1 && args.horizon >= 1,
         "--episodes and --horizon must be >= 1"
     );
-    let device = crate::config::run_device(&args.run)?;
     let LoadedAgent {
         inputs,
         config,
         trained,
         manifest,
         agent,
-    } = load_agent(&args.run, &device)?;
+        device,
+    } = load_agent(&args.run)?;
     let model = &trained.model;
     let (d, s) = (model.rssm.deter_size(), model.rssm.stoch_size());
     let (f, a) = (d + s, model.rssm.action_size());

@@ -1,14 +1,13 @@
 //! The MSE twin critics ([`TwinQ`]) of SAC, LOMPO and COMBO: the soft actor-critic networks of SAC
 //! and COMBO, each critic's TD loss and the mean Q over a part of the batch.
 
-use lodac_nn::burn;
-use lodac_nn::target_network;
-use lodac_nn::{Device, Module, TanhGaussianActor, TanhGaussianConfig, Tensor, TwinQ, TwinQConfig};
-
-use crate::shared::LogScalar;
+use lodac_nn::{
+    Device, Module, TanhGaussianActor, TanhGaussianConfig, Tensor, TwinQ, TwinQConfig, burn,
+    target_network,
+};
 
 use crate::Metric;
-use crate::shared::{scalar, twin_mean};
+use crate::shared::{LogScalar, scalar, twin_mean};
 
 /// The networks of a soft actor-critic over twin MSE critics: SAC's ([`crate::sac::SacNets`]) and
 /// COMBO's ([`crate::combo::ComboNets`]), which differ only in their sizes and inputs.

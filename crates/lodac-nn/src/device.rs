@@ -136,7 +136,7 @@ impl BackendKind {
     /// first tensor.
     pub fn device(self) -> Result<Device, BackendUnavailable> {
         match self {
-            BackendKind::Flex => Ok(Device::flex().autodiff()),
+            BackendKind::Flex => Ok(default_device()),
             BackendKind::Wgpu(index) => wgpu_device(self, index),
             BackendKind::Cuda(_) => Err(BackendUnavailable::NotBuilt(self)),
         }
