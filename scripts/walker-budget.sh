@@ -12,6 +12,13 @@
 #
 #   scripts/walker-budget.sh                                  # LODAC on medium to 40K and 60K updates
 #   ALGO=lodac-neutral UPDATES="40000" scripts/walker-budget.sh
+#   WM_STEPS=10000 scripts/walker-budget.sh                   # the world model's budget instead
+#
+# With WM_STEPS, the dataset's world model is copied to runs/walker-budget/world-model-<dataset>-seed<N>-
+# <steps> and extended to that many updates (`world-model train --resume` with a larger
+# `world_model.steps`: the same as a run configured that long, each update drawing its own batch), and
+# ALGO is trained afresh on the copy, into runs/walker-budget/<algo>-<dataset>-seed<N>-wm<steps>, to each
+# length of UPDATES (default: the pipeline's agent length), with the same evaluations.
 #
 # A summary table (updates, stochastic and deterministic mean / CVaR_0.7) is printed at the end.
 set -euo pipefail
@@ -21,7 +28,7 @@ LODAC=${LODAC:-target/release/lodac}
 ALGO=${ALGO:-lodac}
 DATASET=${DATASET:-medium}
 SEED=${SEED:-0}
-UPDATES=${UPDATES:-"40000 60000"}
+WM_STEPS=${WM_STEPS:-}
 record=runs/walker-logs/$DATASET-seed$SEED.json
 [[ -f "$record" ]] || { echo "walker-budget.sh: no $record (run scripts/walker.sh for $DATASET first)" >&2; exit 1; }
 stage_dir() {
@@ -30,24 +37,50 @@ stage_dir() {
 wm=$(stage_dir world_model)
 source_run=$(stage_dir "agent:$ALGO")
 [[ -f "$source_run/eval/report.json" ]] || { echo "walker-budget.sh: $source_run is not evaluated yet" >&2; exit 1; }
-run=runs/walker-budget/$ALGO-$DATASET-seed$SEED
 steps_per_iteration=$(python3 -c 'import sys,tomllib; print(tomllib.load(open(sys.argv[1], "rb"))["agent"]["actor_critic_steps"])' "$source_run/config.toml")
 base_iterations=$(python3 -c 'import sys,tomllib; print(tomllib.load(open(sys.argv[1], "rb"))["agent"]["iterations"])' "$source_run/config.toml")
-if [[ ! -d "$run" ]]; then
-  mkdir -p runs/walker-budget
-  rm -rf "$run.tmp"  # a copy a kill interrupted
-  cp -r "$source_run" "$run.tmp"
-  mv "$run.tmp/eval" "$run.tmp/eval-$((base_iterations * steps_per_iteration))"
-  mv "$run.tmp" "$run"
+# Copies `$1` to `$2` once, through a temporary name, so a kill never leaves a half copy under `$2`.
+copy_once() {
+  [[ -d "$2" ]] && return
+  mkdir -p "$(dirname "$2")"
+  rm -rf "$2.tmp"  # a copy a kill interrupted
+  cp -r "$1" "$2.tmp"
+  mv "$2.tmp" "$2"
+}
+if [[ -n "$WM_STEPS" ]]; then
+  UPDATES=${UPDATES:-$((base_iterations * steps_per_iteration))}
+  extended_wm=runs/walker-budget/world-model-$DATASET-seed$SEED-$WM_STEPS
+  copy_once "$wm" "$extended_wm"
+  # The pipeline's stage record describes the shorter model (and its probes, if any, are made again).
+  [[ -f "$extended_wm/done.json" ]] && rm -rf "$extended_wm/probe" "$extended_wm/done.json"
+  "$LODAC" world-model train --dataset "$(cat "$wm/dataset.txt")" --preset cpu --set run.seed="$SEED" \
+    --set env.task=walker_walk --set world_model.steps="$WM_STEPS" --run-dir "$extended_wm" --resume \
+    2>&1 | tee -a "runs/walker-logs/budget-world-model-$DATASET-seed$SEED.log"
+  # The probes of docs/walker.md on the longer model, beside the shorter model's.
+  for probe in actions position bc; do
+    [[ -f "$extended_wm/probe/$probe.json" ]] || "$LODAC" probe "$probe" --world-model "$extended_wm" \
+      2>&1 | tee -a "runs/walker-logs/budget-world-model-$DATASET-seed$SEED.log"
+  done
+  wm=$extended_wm
+  run=runs/walker-budget/$ALGO-$DATASET-seed$SEED-wm$WM_STEPS
+else
+  UPDATES=${UPDATES:-"40000 60000"}
+  run=runs/walker-budget/$ALGO-$DATASET-seed$SEED
+  if [[ ! -d "$run" ]]; then
+    copy_once "$source_run" "$run.copy"
+    mv "$run.copy/eval" "$run.copy/eval-$((base_iterations * steps_per_iteration))"
+    mv "$run.copy" "$run"
+  fi
 fi
-log=runs/walker-logs/budget-$ALGO-$DATASET-seed$SEED.log
+log=runs/walker-logs/budget-${run#runs/walker-budget/}.log
 for total in $UPDATES; do
   (( total % steps_per_iteration == 0 )) || { echo "walker-budget.sh: $total is not a multiple of $steps_per_iteration" >&2; exit 1; }
   [[ -f "$run/eval-$total/report.json" ]] && continue
   # The algorithm's `[section]` name: lodac-neutral and lodac share `[lodac]`; only its length changes.
+  if [[ -f "$run/config.toml" ]]; then resume=(--resume); else resume=(); fi
   "$LODAC" agent train --algo "$ALGO" --world-model "$wm" --preset cpu --set run.seed="$SEED" \
     --set env.task=walker_walk --set agent.iterations=$((total / steps_per_iteration)) \
-    --run-dir "$run" --resume 2>&1 | tee -a "$log"
+    --run-dir "$run" "${resume[@]}" 2>&1 | tee -a "$log"
   rm -rf "$run/eval"
   "$LODAC" eval --run "$run" --episodes 100 --seed "$SEED" --no-gif 2>&1 | tee -a "$log"
   mv "$run/eval" "$run/eval-$total"
