@@ -141,26 +141,6 @@ pub fn build_agent(
         .map_err(anyhow::Error::msg)
 }
 
-struct Sink {
-    metrics: Metrics,
-    progress: Progress,
-}
-
-impl lodac_algos::MetricSink for Sink {
-    fn scalar(&mut self, tag: &str, step: u64, value: f64) -> anyhow::Result<()> {
-        Ok(self.metrics.scalar(tag, step, value)?)
-    }
-    fn flush(&mut self) -> anyhow::Result<()> {
-        Ok(self.metrics.flush()?)
-    }
-    fn progress(&mut self, step: u64, message: Option<&str>) {
-        self.progress.set_position(step);
-        if let Some(m) = message {
-            self.progress.set_message(m.to_string());
-        }
-    }
-}
-
 /// Train (or resume) an agent; returns its run directory.
 pub fn train(args: &TrainArgs) -> anyhow::Result<PathBuf> {
     let resolved = resolve_args(&args.config)?;
@@ -243,7 +223,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<PathBuf> {
     };
     let metrics = Metrics::for_run(run_dir.path(), run_dir.resumed(), checkpoint_step)?;
     let total = config.agent.total_updates();
-    let mut sink = Sink {
+    let mut sink = crate::cmd::RunSink {
         metrics,
         progress: Progress::new(total, args.algo.name()),
     };
@@ -274,10 +254,11 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<PathBuf> {
     sink.metrics.flush()?;
     run_dir.write_seeds(&SeedTree::new(config.run.seed))?;
     outln!(
-        "{}: {} updates in {:.0} s; B_latent {} / B_synthetic {} transitions; last evaluation return {}; \
-         run {}",
+        "{}: {} updates ({} this run) in {:.0} s; B_latent {} / B_synthetic {} transitions; last \
+         evaluation return {}; run {}",
         args.algo.name(),
         summary.updates,
+        summary.updates - summary.resumed_from,
         summary.wall_secs,
         summary.latent_transitions,
         summary.synthetic_transitions,

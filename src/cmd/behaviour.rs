@@ -13,6 +13,7 @@ use lodac_log::jsonl::{JSONL_FILE, last_value};
 use lodac_log::{Metrics, Progress};
 
 use crate::cli::{ConfigArgs, RunArgs};
+use crate::cmd::RunSink;
 use crate::config::resolve_args;
 
 /// `lodac behaviour ...`
@@ -48,30 +49,31 @@ pub fn run(command: BehaviourCommand) -> anyhow::Result<()> {
     }
 }
 
-/// Metrics to the run's sinks, progress to the terminal.
+/// A [`RunSink`] that shows the last training episode's return until the first evaluation's.
 struct Sink {
-    metrics: Metrics,
-    progress: Progress,
+    run: RunSink,
     last_eval: String,
 }
 
 impl MetricSink for Sink {
     fn scalar(&mut self, tag: &str, step: u64, value: f64) -> anyhow::Result<()> {
-        self.metrics.scalar(tag, step, value)?;
+        self.run.scalar(tag, step, value)?;
         if tag == EPISODE_RETURN_TAG && self.last_eval.is_empty() {
-            self.progress.set_message(episode_message(value));
+            self.run.progress.set_message(episode_message(value));
         }
         Ok(())
     }
     fn flush(&mut self) -> anyhow::Result<()> {
-        Ok(self.metrics.flush()?)
+        self.run.flush()
+    }
+    fn resumed_at(&mut self, step: u64) {
+        self.run.resumed_at(step);
     }
     fn progress(&mut self, step: u64, message: Option<&str>) {
-        self.progress.set_position(step);
         if let Some(m) = message {
             self.last_eval = m.to_string();
-            self.progress.set_message(m.to_string());
         }
+        self.run.progress(step, message);
     }
 }
 
@@ -128,21 +130,23 @@ pub fn train_command(mut args: TrainArgs) -> anyhow::Result<()> {
         run_config: serde_json::to_value(&config)?,
     };
     let mut sink = Sink {
-        metrics,
-        progress: Progress::new(args.steps, format!("sac {}", args.task)),
+        run: RunSink {
+            metrics,
+            progress: Progress::new(args.steps, format!("sac {}", args.task)),
+        },
         last_eval: String::new(),
     };
     if resume {
         // Until its first episode ends, a resumed run shows the last one before the checkpoint. Only
         // the progress message depends on it, so an unreadable file is a warning, not a failure.
         match last_episode_return(run_dir.path()) {
-            Ok(Some(value)) => sink.progress.set_message(episode_message(value)),
+            Ok(Some(value)) => sink.run.progress.set_message(episode_message(value)),
             Ok(None) => {}
             Err(e) => tracing::warn!("{e:#}"),
         }
     }
     let result = train(&options, &sac_seeds, &device, &mut sink);
-    sink.progress.finish();
+    sink.run.progress.finish();
     run_dir.write_seeds(&seeds)?;
     let summary = result.with_context(|| format!("behaviour training in {}", dir.display()))?;
     let last = summary.index.policies.last();

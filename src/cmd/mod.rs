@@ -42,3 +42,28 @@ pub fn open_run_dir(
         crate::config::RENAMED_KEYS,
     )
 }
+
+/// Where a training loop reports: its scalars to the run's metrics files, its steps to the progress
+/// bar or log lines.
+pub struct RunSink {
+    pub metrics: lodac_log::Metrics,
+    pub progress: lodac_log::Progress,
+}
+
+impl lodac_algos::MetricSink for RunSink {
+    fn scalar(&mut self, tag: &str, step: u64, value: f64) -> anyhow::Result<()> {
+        Ok(self.metrics.scalar(tag, step, value)?)
+    }
+    fn flush(&mut self) -> anyhow::Result<()> {
+        Ok(self.metrics.flush()?)
+    }
+    fn resumed_at(&mut self, step: u64) {
+        self.progress.resume_at(step);
+    }
+    fn progress(&mut self, step: u64, message: Option<&str>) {
+        self.progress.set_position(step);
+        if let Some(m) = message {
+            self.progress.set_message(m.to_string());
+        }
+    }
+}

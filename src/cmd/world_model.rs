@@ -331,7 +331,7 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
         wm.seq_len
     );
     let mut progress = Progress::new(wm.steps, "world model");
-    progress.set_position(learner.step);
+    progress.resume_at(learner.step);
     let started = std::time::Instant::now();
     let first_step = learner.step;
     let step_seeds = wm_seeds.child("step");

@@ -40,7 +40,11 @@ fn trains_an_agent_and_evaluates_it_from_pixels() {
         &agent,
     ];
     let out = ok(lodac(&train));
-    assert!(stdout(&out).contains("20 updates"), "{}", stdout(&out));
+    assert!(
+        stdout(&out).contains("20 updates (20 this run)"),
+        "{}",
+        stdout(&out)
+    );
     let dir = tmp.path().join("agent");
     for file in [
         "config.toml",
@@ -103,7 +107,11 @@ fn trains_an_agent_and_evaluates_it_from_pixels() {
     // that keeps the agent.
     assert!(!lodac(&train).status.success());
     let out = ok(lodac(&[&train[..], &["--resume"]].concat()));
-    assert!(stdout(&out).contains("20 updates"), "{}", stdout(&out));
+    assert!(
+        stdout(&out).contains("20 updates (0 this run)"),
+        "{}",
+        stdout(&out)
+    );
 
     let out = lodac(&[
         "agent",
@@ -190,8 +198,9 @@ fn a_resume_may_change_the_learning_rates_and_a_diverged_agent_continues_from_it
             assert!(stdout(&out).contains("40 updates"), "{}", stdout(&out));
         } else {
             let out = ok(out);
+            // Resumed at the debug preset's 2 iterations x 10 updates.
             assert!(
-                stdout(&out).contains("40 updates"),
+                stdout(&out).contains("40 updates (20 this run)"),
                 "{algo}: {}",
                 stdout(&out)
             );

@@ -192,6 +192,9 @@ pub trait MetricSink {
     }
     /// Progress report: called after every step, with a message after each evaluation.
     fn progress(&mut self, _step: u64, _message: Option<&str>) {}
+    /// A resumed run continues from `step` (called once, before its first update): rates and ETAs
+    /// should count from there.
+    fn resumed_at(&mut self, _step: u64) {}
 }
 
 /// Collects `(tag, step, value)` (tests, quick looks).

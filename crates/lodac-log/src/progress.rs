@@ -67,6 +67,9 @@ struct LogState {
     label: String,
     total: u64,
     pos: u64,
+    /// The position this process started from ([`Progress::resume_at`]): rates and the ETA count the
+    /// items done since, not the ones a resumed run's earlier processes did.
+    first: u64,
     message: String,
     start: Instant,
     last_log: Instant,
@@ -87,15 +90,20 @@ impl LogState {
         }
     }
 
+    /// Items per second over `elapsed`, counting only this process's items.
+    fn rate(&self, elapsed: Duration) -> f64 {
+        if elapsed.as_secs_f64() > 0.0 {
+            self.pos.saturating_sub(self.first) as f64 / elapsed.as_secs_f64()
+        } else {
+            0.0
+        }
+    }
+
     fn log(&mut self, now: Instant, done: bool) {
         self.last_log = now;
         self.lines += 1;
         let elapsed = now.duration_since(self.start);
-        let rate = if elapsed.as_secs_f64() > 0.0 {
-            self.pos as f64 / elapsed.as_secs_f64()
-        } else {
-            0.0
-        };
+        let rate = self.rate(elapsed);
         let msg = if self.message.is_empty() {
             String::new()
         } else {
@@ -104,8 +112,13 @@ impl LogState {
         let label = &self.label;
         let pos = self.pos;
         if done {
+            let this_run = if self.first > 0 {
+                format!(" ({} this run)", pos.saturating_sub(self.first))
+            } else {
+                String::new()
+            };
             tracing::info!(
-                "{label}: done, {pos} in {} ({rate:.1}/s){msg}",
+                "{label}: done, {pos}{this_run} in {} ({rate:.1}/s){msg}",
                 format_duration(elapsed)
             );
         } else if self.total > 0 {
@@ -189,6 +202,7 @@ impl Progress {
                     label,
                     total,
                     pos: 0,
+                    first: 0,
                     message: String::new(),
                     start: now,
                     last_log: now,
@@ -222,17 +236,36 @@ impl Progress {
         }
     }
 
-    /// Set the position (e.g. when resuming at a step).
+    /// Set the position, reported as [`Progress::inc`] reports (a loop that counts its own steps).
+    /// A resumed run's jump to its first step is [`Progress::resume_at`].
     pub fn set_position(&mut self, pos: u64) {
         match &mut self.inner {
             Inner::Bar(bar) => bar.set_position(pos),
             Inner::Log(state) => {
                 state.pos = pos;
-                // Don't report the deciles skipped by a jump (a resume at 60% is not progress).
-                let decile = (pos.min(state.total) * 10)
+                state.maybe_log();
+            }
+        }
+    }
+
+    /// Start at `pos`, the step a resumed run continues from: the position jumps there, and the rate,
+    /// the ETA and the final line count only the items this process does.
+    pub fn resume_at(&mut self, pos: u64) {
+        match &mut self.inner {
+            // A forced tick records the jump, then the rate estimator forgets it.
+            Inner::Bar(bar) => {
+                bar.set_position(pos);
+                bar.tick();
+                bar.reset_eta();
+            }
+            Inner::Log(state) => {
+                state.pos = pos;
+                state.first = pos;
+                state.start = Instant::now();
+                // The deciles the jump skipped are not progress (a resume at 60% is not reported).
+                state.last_decile = (pos.min(state.total) * 10)
                     .checked_div(state.total)
                     .unwrap_or(0);
-                state.last_decile = state.last_decile.max(decile);
             }
         }
     }
@@ -323,12 +356,34 @@ mod tests {
         p.inc(3);
         p.finish();
         let mut p = Progress::with_mode(100, "train", ProgressMode::Log);
-        p.set_position(65);
+        p.resume_at(65);
         p.inc(1);
         assert_eq!(p.lines_logged(), 0, "the jump to 65% is not reported");
         p.inc(4);
         assert_eq!(p.lines_logged(), 1);
+        // A loop that sets its own position is reported as one that counts up.
+        p.set_position(79);
+        assert_eq!(p.lines_logged(), 1);
+        p.set_position(80);
+        assert_eq!(p.lines_logged(), 2);
         assert_eq!(p.suspend(|| 7), 7);
+    }
+
+    #[test]
+    fn a_resumed_loop_rates_only_the_items_this_process_did() {
+        let mut p = Progress::with_mode(1000, "train", ProgressMode::Log);
+        p.resume_at(600);
+        p.inc(100);
+        let Inner::Log(state) = &p.inner else {
+            unreachable!("log mode")
+        };
+        assert_eq!((state.pos, state.first), (700, 600));
+        assert_eq!(state.rate(Duration::from_secs(10)), 10.0);
+        assert_eq!(p.lines_logged(), 1, "700 is the first decile after 600");
+        let mut bar = Progress::with_mode(1000, "bar", ProgressMode::Bar);
+        bar.resume_at(600);
+        bar.inc(1);
+        assert_eq!(bar.position(), 601);
     }
 
     #[test]

@@ -75,6 +75,8 @@ pub struct OfflineSummary {
     pub iterations: u64,
     /// Updates in total.
     pub updates: u64,
+    /// Updates done before this process (those of the checkpoint it resumed from; 0 for a new run).
+    pub resumed_from: u64,
     /// `B_latent` transitions.
     pub latent_transitions: usize,
     /// `B_synthetic` transitions at the end.
@@ -210,6 +212,11 @@ pub fn train_offline(
         }
         (0, synthetic)
     };
+    // Random-action rollouts do not update the agent: a new run starts at 0.
+    let resumed_from = agent.updates();
+    if resumed_from > 0 {
+        sink.resumed_at(resumed_from);
+    }
 
     let eval_seeds = episode_seeds(&seeds.child("eval_env"), cfg.eval_episodes);
     let (real_rows, synthetic_rows) = agent.batch_sizes();
@@ -305,6 +312,7 @@ pub fn train_offline(
     Ok(OfflineSummary {
         iterations: iteration,
         updates: agent.updates(),
+        resumed_from,
         latent_transitions: b_latent.len(),
         synthetic_transitions: synthetic.len(),
         last_eval_return: last_eval,

@@ -360,6 +360,9 @@ pub fn train(
         (0, 0, buffer, episode, index)
     };
     let resumed_from = step;
+    if resumed_from > 0 {
+        sink.resumed_at(resumed_from);
+    }
     let last_good = |index: &PolicyIndex| {
         index.policies.last().map_or_else(
             || "none yet".to_string(),
