@@ -284,6 +284,10 @@ pub struct Experiment {
     pub path: PathBuf,
     /// Every cell, in grid order (reward, dataset, seed, algorithm).
     pub cells: Vec<Cell>,
+    /// The rows (`reward/dataset/seedN`) whose given dataset folder is not made yet, with that folder:
+    /// their cells cannot be planned (the dataset's bytes address them). Only
+    /// [`Experiment::load_partial`] keeps such rows; [`Experiment::load`] refuses them.
+    pub unmade: Vec<(String, PathBuf)>,
     /// `{run.runs_dir}/experiments/{name}`.
     pub dir: PathBuf,
     /// Agents trained at once (`pipeline.parallel_agents` of the resolved configuration).
@@ -382,6 +386,17 @@ fn check_list<T: PartialEq + std::fmt::Debug>(key: &str, values: &[T]) -> anyhow
 impl Experiment {
     /// Read, check and plan every cell of `path`; nothing is run or created.
     pub fn load(path: &Path) -> anyhow::Result<Self> {
+        Self::load_with(path, false)
+    }
+
+    /// As [`Experiment::load`], but a row whose given dataset (`experiment.dataset_dirs`) is not made
+    /// yet is listed in [`Experiment::unmade`] instead of refused, so that `status` and `report` show
+    /// the cells that exist while the rest of the grid is still being made.
+    pub fn load_partial(path: &Path) -> anyhow::Result<Self> {
+        Self::load_with(path, true)
+    }
+
+    fn load_with(path: &Path, allow_unmade: bool) -> anyhow::Result<Self> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("reading experiment file {}", path.display()))?;
         let file: ExperimentFile =
@@ -459,9 +474,18 @@ impl Experiment {
         }
 
         let mut cells = Vec::new();
+        let mut unmade = Vec::new();
         for reward in &spec.rewards {
             for (dataset, &kind) in spec.datasets.iter().zip(&datasets) {
                 for &seed in &spec.seeds {
+                    let row = format!("{reward}/{dataset}/seed{seed}");
+                    if let Some(dir) = spec.dataset_dirs.get(&row)
+                        && allow_unmade
+                        && !dir.join("manifest.json").is_file()
+                    {
+                        unmade.push((row, dir.clone()));
+                        continue;
+                    }
                     for (algo, &a) in spec.algos.iter().zip(&algos) {
                         let mut set = spec.set.clone();
                         set.push(format!("run.seed={seed}"));
@@ -513,7 +537,18 @@ impl Experiment {
                 }
             }
         }
-        let config = &cells[0].plan.config;
+        let Some(first) = cells.first() else {
+            let dirs: Vec<String> = unmade
+                .iter()
+                .map(|(_, d)| d.display().to_string())
+                .collect();
+            anyhow::bail!(
+                "{}: no cell can be planned yet: none of its given datasets is made ({})",
+                path.display(),
+                dirs.join(", ")
+            );
+        };
+        let config = &first.plan.config;
         let dir = PathBuf::from(&config.run.runs_dir)
             .join("experiments")
             .join(&spec.name);
@@ -522,6 +557,7 @@ impl Experiment {
             file,
             path: path.to_path_buf(),
             cells,
+            unmade,
             dir,
             parallel_agents,
         })
@@ -695,10 +731,16 @@ impl Experiment {
             }
             out.push('\n');
         }
-        let summary: Vec<String> = ["done", "running", "pending", "failed"]
+        let mut summary: Vec<String> = ["done", "running", "pending", "failed"]
             .iter()
             .map(|w| format!("{} {w}", counts.get(w).copied().unwrap_or(0)))
             .collect();
+        if !self.unmade.is_empty() {
+            summary.push(format!(
+                "{} waiting for a dataset",
+                self.unmade.len() * spec.algos.len()
+            ));
+        }
         let eta = match self.eta() {
             Ok(s) if s <= 0.0 => "nothing left".to_string(),
             Ok(s) => format!(
@@ -713,7 +755,7 @@ impl Experiment {
         format!(
             "experiment {} ({} cells: {}); {eta}\n{out}",
             spec.name,
-            self.cells.len(),
+            self.cells.len() + self.unmade.len() * spec.algos.len(),
             summary.join(", ")
         )
     }
@@ -772,8 +814,14 @@ pub fn run(command: ExperimentCommand) -> anyhow::Result<()> {
     match command {
         ExperimentCommand::Run(args) => run_command(&args),
         ExperimentCommand::Status(args) => {
-            let exp = Experiment::load(&args.file)?;
+            let exp = Experiment::load_partial(&args.file)?;
             out!("{}", exp.status_table(&HashSet::new()));
+            for (row, dir) in &exp.unmade {
+                outln!(
+                    "waiting for its dataset: {row} ({} has no manifest.json yet)",
+                    dir.display()
+                );
+            }
             for cell in &exp.cells {
                 if let Some(e) = exp.failure(cell) {
                     outln!("failed {}: {e}", cell.id());
@@ -988,6 +1036,11 @@ fn cell_results(exp: &Experiment) -> anyhow::Result<(Vec<CellResult>, Vec<String
             returns: r.returns.clone(),
         });
     }
+    for (row, _) in &exp.unmade {
+        for algo in &exp.file.experiment.algos {
+            missing.push(format!("{row}/{algo}"));
+        }
+    }
     Ok((results, missing))
 }
 
@@ -1070,7 +1123,7 @@ fn report_markdown(
 
 /// `lodac experiment report`.
 fn report(args: &ReportArgs) -> anyhow::Result<()> {
-    let exp = Experiment::load(&args.file)?;
+    let exp = Experiment::load_partial(&args.file)?;
     let out = args.out.clone().unwrap_or_else(|| exp.dir.join("report"));
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let (results, missing) = cell_results(&exp)?;

@@ -363,10 +363,52 @@ fn a_given_dataset_folder_is_addressed_as_pipeline_dataset_dir_addresses_it() {
         &format!("\"stochastic/random/seed0\" = \"{data_arg}\""),
         &["stochastic/random/seed0", "not a reward/dataset/seedN"],
     );
+    // A given folder with no dataset yet: `run` refuses the grid, naming the key; `status` and
+    // `report` show the other rows and list that row's cells as waiting and missing.
     let missing = tmp.path().join("nothing");
-    bad(
-        &format!("\"deterministic/random/seed1\" = \"{}\"", missing.display()),
-        &["no manifest.json"],
+    let f = grid_file(
+        tmp.path(),
+        &format!(
+            "[experiment.dataset_dirs]\n\"deterministic/random/seed1\" = \"{}\"\n",
+            missing.display()
+        ),
+    );
+    let f_arg = f.to_str().expect("utf-8");
+    common::fails_with(
+        &["experiment", "run", f_arg],
+        &["deterministic/random/seed1", "no manifest.json"],
+    );
+    let status = stdout(&ok(lodac(&["experiment", "status", f_arg])));
+    assert!(
+        status.contains("waiting for its dataset: deterministic/random/seed1")
+            && status.contains(
+                "(4 cells: 0 done, 0 running, 3 pending, 0 failed, 1 waiting for a dataset)"
+            ),
+        "{status}"
+    );
+    let rows = status
+        .lines()
+        .filter(|l| l.trim_start().starts_with("deterministic/"))
+        .count();
+    assert_eq!(rows, 3, "{status}");
+    let report_dir = tmp.path().join("report");
+    ok(lodac(&[
+        "experiment",
+        "report",
+        f_arg,
+        "--out",
+        report_dir.to_str().expect("utf-8"),
+    ]));
+    let report: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(report_dir.join("report.json")).expect("report.json"),
+    )
+    .expect("json");
+    let listed = report["missing"].as_array().expect("missing");
+    assert!(
+        listed
+            .iter()
+            .any(|m| m == "deterministic/random/seed1/lodac"),
+        "{report}"
     );
     let stochastic = tmp.path().join("stochastic-data");
     common::make_random_dataset_with(&stochastic, 200, 2, &["--stochastic"]);
