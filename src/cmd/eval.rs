@@ -166,29 +166,43 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     // One evaluator per agent at a time; the lock also clears what a killed one left half-written.
     let _lock = lodac_log::run_dir::lock_folder(&out)?;
     let eval_seeds = SeedTree::new(args.seed).child("eval");
-    let mut results = Vec::new();
-    for (name, stochastic) in [("deterministic", false), ("stochastic", true)] {
+    let env = |stochastic: bool| {
         let mut env = dataset_env(&config, manifest.as_ref(), stochastic);
         env.stochastic_reward.seed = eval_seeds.child("penalty").seed_u64();
-        let mut policy = |feat: &[f32], n: usize| agent.mean_action(feat, n);
-        let (reset, episodes) = evaluate_protocol(
-            model,
-            &env,
-            &eval_seeds,
-            args.episodes,
-            &mut policy,
-            &device,
-        )?;
+        env
+    };
+    let (deterministic, stochastic) = (env(false), env(true));
+    let mut policy = |feat: &[f32], n: usize| agent.mean_action(feat, n);
+    // One pass serves both rewards: App. B's reward changes nothing the policy sees, so the
+    // deterministic reward's episodes are this pass's with the task's own reward
+    // (`EvalEpisode::without_reward_wrapper`, equal to a pass of their own: tested).
+    let (reset, episodes) = evaluate_protocol(
+        model,
+        &stochastic,
+        &eval_seeds,
+        args.episodes,
+        &mut policy,
+        &device,
+    )?;
+    let clean: Vec<EvalEpisode> = episodes
+        .iter()
+        .map(EvalEpisode::without_reward_wrapper)
+        .collect();
+    let mut results = Vec::new();
+    for (name, env, episodes) in [
+        ("deterministic", &deterministic, &clean),
+        ("stochastic", &stochastic, &episodes),
+    ] {
         let returns: Vec<f64> = episodes.iter().map(|e| e.ret).collect();
         let summary = summarize(&returns, reference)?;
-        write_outputs(&out.join(name), &env, &episodes, &summary, !args.no_gif)?;
+        write_outputs(&out.join(name), env, episodes, &summary, !args.no_gif)?;
         results.push(RewardEval {
             reward: name.into(),
             summary,
             clean_returns: episodes.iter().map(|e| e.ret_clean).collect(),
             risk_steps: episodes.iter().map(|e| e.risk_steps).collect(),
             returns,
-            seeds: reset,
+            seeds: reset.clone(),
         });
     }
     let report = EvalReport {

@@ -137,6 +137,9 @@ pub struct StepInfo {
     /// How many stochastic penalties were applied during this step, by the task itself (e.g. the risky region
     /// of `point_mass_risky`) or by a wrapper. Diagnostics only.
     pub penalties: u32,
+    /// Of `penalties`, the task's own (none of a reward-changing wrapper's): what `penalties` would be
+    /// without such a wrapper, as `reward_clean` is the reward without it.
+    pub task_penalties: u32,
     /// How many (sub)steps of this step ended where the task's own random penalty can strike (e.g. inside
     /// `point_mass_risky`'s red disk), whether or not it struck. Diagnostics only: it measures how much
     /// risk a policy takes, which the rare penalties themselves show only noisily.
@@ -171,6 +174,7 @@ impl Step {
             info: StepInfo {
                 reward_clean: reward,
                 penalties,
+                task_penalties: penalties,
                 risk_steps: 0,
             },
         }

@@ -342,6 +342,7 @@ mod tests {
                 info: StepInfo {
                     reward_clean: action[0],
                     penalties: 0,
+                    task_penalties: 0,
                     risk_steps: 0,
                 },
             })

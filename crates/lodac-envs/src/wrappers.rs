@@ -69,6 +69,7 @@ impl<E: Env> Env for ActionRepeat<E> {
             step.reward += next.reward;
             step.info.reward_clean += next.info.reward_clean;
             step.info.penalties += next.info.penalties;
+            step.info.task_penalties += next.info.task_penalties;
             step.info.risk_steps += next.info.risk_steps;
             step.obs = next.obs;
             step.terminated = next.terminated;
@@ -146,8 +147,8 @@ pub struct StochasticRewardParams {
 /// episodes (reset seeds from the caller) get independent ones. One uniform is drawn every step, above
 /// the threshold or not, so the draw of step `t` does not depend on earlier rewards.
 ///
-/// `info.reward_clean` is passed through untouched (the task's reward), and `info.penalties` counts the
-/// penalty.
+/// `info.reward_clean` and `info.task_penalties` are passed through untouched (the task's reward and
+/// its own penalties), and `info.penalties` counts this penalty too.
 pub struct StochasticReward<E> {
     inner: E,
     params: StochasticRewardParams,

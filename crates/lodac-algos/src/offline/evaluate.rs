@@ -89,10 +89,27 @@ pub struct EvalEpisode {
     pub rewards_clean: Vec<f32>,
     /// Stochastic penalties applied.
     pub penalties: u32,
+    /// Of `penalties`, the task's own ([`lodac_core::env::StepInfo::task_penalties`]).
+    pub task_penalties: u32,
     /// Steps that ended exposed to the task's own risk ([`lodac_core::env::StepInfo::risk_steps`]).
     pub risk_steps: u32,
     /// Physics states after the reset and after every step (to re-render the episode).
     pub physics: Vec<Vec<f64>>,
+}
+
+impl EvalEpisode {
+    /// This episode as its environment without App. B's reward reports it: the return and the
+    /// penalties of the task's own reward. The policy never sees a reward, and the reward's draws have
+    /// their own stream, so an evaluation with the stochastic reward visits the same states as one
+    /// without it, and this equals that evaluation's episode exactly (tested), at half the cost of
+    /// running it.
+    pub fn without_reward_wrapper(&self) -> EvalEpisode {
+        EvalEpisode {
+            ret: self.ret_clean,
+            penalties: self.task_penalties,
+            ..self.clone()
+        }
+    }
 }
 
 /// The evaluation protocol of every command (`eval`, the probes): `episodes` episodes whose reset
@@ -153,6 +170,7 @@ pub fn evaluate_policy(
             length: 0,
             rewards_clean: Vec::new(),
             penalties: 0,
+            task_penalties: 0,
             risk_steps: 0,
             physics: vec![e.physics_state()],
         });
@@ -187,6 +205,7 @@ pub fn evaluate_policy(
                 ep.length += 1;
                 ep.rewards_clean.push(step.info.reward_clean);
                 ep.penalties += step.info.penalties;
+                ep.task_penalties += step.info.task_penalties;
                 ep.risk_steps += step.info.risk_steps;
                 ep.physics.push(env.physics_state());
                 image.copy_from_slice(&step.obs.image);

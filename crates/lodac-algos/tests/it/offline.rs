@@ -202,6 +202,45 @@ fn evaluation_from_pixels_is_reproducible_and_per_episode() {
     );
 }
 
+/// `lodac eval` reports the deterministic reward from its stochastic pass: the same episodes with the
+/// task's own reward must equal a pass without App. B's reward, bit for bit.
+#[test]
+fn the_stochastic_pass_without_its_reward_is_the_deterministic_pass() {
+    let model = model();
+    let device = default_device();
+    let deterministic = env();
+    let mut stochastic = env();
+    stochastic.stochastic_reward.enabled = true;
+    // A threshold every reward is above and an even chance, so that the penalty strikes often.
+    stochastic.stochastic_reward.r_bar = Some(-1e3);
+    stochastic.stochastic_reward.p0 = 0.5;
+    stochastic.stochastic_reward.seed = 5;
+    let seeds = [21u64, 22, 23, 24];
+    let noise = SeedTree::new(2);
+    let mut policy = |feat: &[f32], n: usize| -> Vec<f32> {
+        let f = feat.len() / n;
+        (0..n)
+            .flat_map(|i| {
+                let row = &feat[i * f..(i + 1) * f];
+                [row[1].tanh(), row[f - 2].tanh()]
+            })
+            .collect()
+    };
+    let with = evaluate_policy(&model, &stochastic, &seeds, &noise, &mut policy, &device)
+        .expect("stochastic pass");
+    let without = evaluate_policy(&model, &deterministic, &seeds, &noise, &mut policy, &device)
+        .expect("deterministic pass");
+    for (w, d) in with.iter().zip(&without) {
+        assert_eq!(&w.without_reward_wrapper(), d);
+        assert!(
+            w.penalties > w.task_penalties,
+            "App. B's penalty never struck"
+        );
+        assert!(w.ret < w.ret_clean);
+        assert_eq!(d.penalties, d.task_penalties);
+    }
+}
+
 /// A deterministic learner for the loop's tests: its "policy" is a bias vector moved by each update
 /// towards the mean action of the batches, and its exploration noise comes from its own stream.
 struct ToyAgent {
