@@ -114,8 +114,8 @@ pub struct LoadedAgent {
 pub fn load_agent(run: &Path) -> anyhow::Result<LoadedAgent> {
     let inputs = read_inputs(run)?;
     let config = crate::config::load_run_config(run)?;
-    let device = &crate::config::device_of(&config)?;
-    let trained = crate::cmd::world_model::load_trained(&inputs.world_model, device)?;
+    let device = crate::config::device_of(&config)?;
+    let trained = crate::cmd::world_model::load_trained(&inputs.world_model, &device)?;
     let manifest_path = inputs.dataset.join("manifest.json");
     let manifest = if manifest_path.is_file() {
         let manifest = Manifest::read(&manifest_path)?;
@@ -128,7 +128,7 @@ pub fn load_agent(run: &Path) -> anyhow::Result<LoadedAgent> {
     let feat_dim = model.rssm.deter_size() + model.rssm.stoch_size();
     let action_dim = model.rssm.action_size();
     let seeds = SeedTree::new(config.run.seed).child("agent");
-    let (mut agent, _) = build_agent(inputs.algo, &config, feat_dim, action_dim, &seeds, device)?;
+    let (mut agent, _) = build_agent(inputs.algo, &config, feat_dim, action_dim, &seeds, &device)?;
     let reader = lodac_nn::CheckpointReader::open(agent_checkpoint(run))
         .with_context(|| format!("{}: no trained agent", run.display()))?;
     agent.load_from_checkpoint(&reader)?;
@@ -138,7 +138,7 @@ pub fn load_agent(run: &Path) -> anyhow::Result<LoadedAgent> {
         trained,
         manifest,
         agent,
-        device: device.clone(),
+        device,
     })
 }
 

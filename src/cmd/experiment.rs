@@ -479,29 +479,22 @@ impl Experiment {
             for (dataset, &kind) in spec.datasets.iter().zip(&datasets) {
                 for &seed in &spec.seeds {
                     let row = format!("{reward}/{dataset}/seed{seed}");
-                    if let Some(dir) = spec.dataset_dirs.get(&row)
-                        && allow_unmade
-                        && !dir.join("manifest.json").is_file()
-                    {
-                        unmade.push((row, dir.clone()));
-                        continue;
+                    // A given dataset is checked once for its row, before any of its cells.
+                    let given = spec.dataset_dirs.get(&row);
+                    if let Some(dir) = given {
+                        if allow_unmade && !dir.join("manifest.json").is_file() {
+                            unmade.push((row, dir.clone()));
+                            continue;
+                        }
+                        check_given_dataset(dir, reward == "stochastic").with_context(|| {
+                            format!("{}: experiment.dataset_dirs.\"{row}\"", path.display())
+                        })?;
                     }
                     for (algo, &a) in spec.algos.iter().zip(&algos) {
                         let mut set = spec.set.clone();
                         set.push(format!("run.seed={seed}"));
                         if let Some(e) = spec.eval_episodes {
                             set.push(format!("pipeline.eval_episodes={e}"));
-                        }
-                        let given = spec
-                            .dataset_dirs
-                            .get(&format!("{reward}/{dataset}/seed{seed}"));
-                        if let Some(dir) = given {
-                            check_given_dataset(dir, reward == "stochastic").with_context(|| {
-                                format!(
-                                    "{}: experiment.dataset_dirs.\"{reward}/{dataset}/seed{seed}\"",
-                                    path.display()
-                                )
-                            })?;
                         }
                         let args = PipelineArgs {
                             task: spec.task.clone(),
@@ -560,6 +553,17 @@ impl Experiment {
             unmade,
             dir,
             parallel_agents,
+        })
+    }
+
+    /// The ids of the cells of [`Experiment::unmade`]'s rows, in grid order within each row.
+    fn unmade_cells(&self) -> impl Iterator<Item = String> + '_ {
+        self.unmade.iter().flat_map(|(row, _)| {
+            self.file
+                .experiment
+                .algos
+                .iter()
+                .map(move |algo| format!("{row}/{algo}"))
         })
     }
 
@@ -735,11 +739,9 @@ impl Experiment {
             .iter()
             .map(|w| format!("{} {w}", counts.get(w).copied().unwrap_or(0)))
             .collect();
-        if !self.unmade.is_empty() {
-            summary.push(format!(
-                "{} waiting for a dataset",
-                self.unmade.len() * spec.algos.len()
-            ));
+        let waiting = self.unmade_cells().count();
+        if waiting > 0 {
+            summary.push(format!("{waiting} waiting for a dataset"));
         }
         let eta = match self.eta() {
             Ok(s) if s <= 0.0 => "nothing left".to_string(),
@@ -755,7 +757,7 @@ impl Experiment {
         format!(
             "experiment {} ({} cells: {}); {eta}\n{out}",
             spec.name,
-            self.cells.len() + self.unmade.len() * spec.algos.len(),
+            self.cells.len() + waiting,
             summary.join(", ")
         )
     }
@@ -1036,11 +1038,7 @@ fn cell_results(exp: &Experiment) -> anyhow::Result<(Vec<CellResult>, Vec<String
             returns: r.returns.clone(),
         });
     }
-    for (row, _) in &exp.unmade {
-        for algo in &exp.file.experiment.algos {
-            missing.push(format!("{row}/{algo}"));
-        }
-    }
+    missing.extend(exp.unmade_cells());
     Ok((results, missing))
 }
 
