@@ -168,6 +168,20 @@ fn rollouts_fill_the_synthetic_buffer_step_major_with_the_penalty_applied() {
     assert_eq!(again, rollout);
 }
 
+/// A fixed deterministic map of the feature, so that the actions depend on the filter: per row of
+/// `feat [N, F]`, the tanh of the features `k` from the start and from the end.
+fn feature_policy(k: usize) -> impl FnMut(&[f32], usize) -> Vec<f32> {
+    move |feat: &[f32], n: usize| {
+        let f = feat.len() / n;
+        (0..n)
+            .flat_map(|i| {
+                let row = &feat[i * f..(i + 1) * f];
+                [row[k].tanh(), row[f - 1 - k].tanh()]
+            })
+            .collect()
+    }
+}
+
 #[test]
 fn evaluation_from_pixels_is_reproducible_and_per_episode() {
     let model = model();
@@ -175,16 +189,7 @@ fn evaluation_from_pixels_is_reproducible_and_per_episode() {
     let config = env();
     let seeds = [11u64, 12, 13];
     let noise = SeedTree::new(8);
-    let mut policy = |feat: &[f32], n: usize| -> Vec<f32> {
-        // A fixed deterministic map of the feature, so the actions depend on the filter.
-        let f = feat.len() / n;
-        (0..n)
-            .flat_map(|i| {
-                let row = &feat[i * f..(i + 1) * f];
-                [row[0].tanh(), row[f - 1].tanh()]
-            })
-            .collect()
-    };
+    let mut policy = feature_policy(0);
     let all = evaluate_policy(&model, &config, &seeds, &noise, &mut policy, &device).expect("eval");
     let again =
         evaluate_policy(&model, &config, &seeds, &noise, &mut policy, &device).expect("eval");
@@ -217,15 +222,7 @@ fn the_stochastic_pass_without_its_reward_is_the_deterministic_pass() {
     stochastic.stochastic_reward.seed = 5;
     let seeds = [21u64, 22, 23, 24];
     let noise = SeedTree::new(2);
-    let mut policy = |feat: &[f32], n: usize| -> Vec<f32> {
-        let f = feat.len() / n;
-        (0..n)
-            .flat_map(|i| {
-                let row = &feat[i * f..(i + 1) * f];
-                [row[1].tanh(), row[f - 2].tanh()]
-            })
-            .collect()
-    };
+    let mut policy = feature_policy(1);
     let with = evaluate_policy(&model, &stochastic, &seeds, &noise, &mut policy, &device)
         .expect("stochastic pass");
     let without = evaluate_policy(&model, &deterministic, &seeds, &noise, &mut policy, &device)
