@@ -61,6 +61,7 @@ pub mod actor;
 pub mod checkpoint;
 pub mod conv;
 pub mod device;
+pub mod elu;
 mod flex_util;
 pub mod gaussian;
 pub mod gemm_conv;

@@ -12,7 +12,8 @@ pub enum Activation {
     /// `max(x, 0)`.
     #[default]
     Relu,
-    /// `x` for `x > 0`, else `exp(x) - 1` (alpha = 1, PyTorch's default).
+    /// `x` for `x > 0`, else `exp(x) - 1` (alpha = 1, PyTorch's default; fused on the CPU,
+    /// [`crate::elu`]).
     Elu,
     /// `tanh(x)`.
     Tanh,
@@ -29,7 +30,7 @@ impl Activation {
         use burn::tensor::activation as act;
         match self {
             Activation::Relu => act::relu(x),
-            Activation::Elu => act::elu(x, 1.0),
+            Activation::Elu => crate::elu::elu(x),
             Activation::Tanh => act::tanh(x),
             Activation::Silu => act::silu(x),
         }

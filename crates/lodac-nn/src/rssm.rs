@@ -24,7 +24,9 @@
 
 use burn::module::Param;
 use burn::nn::{Linear, LinearConfig};
-use burn::tensor::activation::{elu, softplus};
+use burn::tensor::activation::softplus;
+
+use crate::elu::elu;
 
 use crate::{Device, Distribution, Module, Tensor, TensorData};
 use crate::{GruCell, GruCellConfig};
@@ -123,7 +125,7 @@ impl EnsembleHeads {
         let [n, d] = h.dims();
         let k = self.len();
         let x = h.unsqueeze_dim::<3>(0).expand([k, n, d]);
-        let x = elu(x.matmul(self.w1.val()) + self.b1.val(), 1.0);
+        let x = elu(x.matmul(self.w1.val()) + self.b1.val());
         x.matmul(self.w2.val()) + self.b2.val()
     }
 
@@ -137,7 +139,7 @@ impl EnsembleHeads {
         let b1 = self.b1.val().narrow(0, k, 1).squeeze_dim::<2>(0);
         let w2 = self.w2.val().narrow(0, k, 1).squeeze_dim::<2>(0);
         let b2 = self.b2.val().narrow(0, k, 1).squeeze_dim::<2>(0);
-        let x = elu(h.matmul(w1) + b1, 1.0);
+        let x = elu(h.matmul(w1) + b1);
         x.matmul(w2) + b2
     }
 }
@@ -251,10 +253,7 @@ impl Rssm {
     /// - `deter`: `[n, D]`, `stoch`: `[n, S]`, `action`: `[n, A]`
     /// - returns: `[n, D]`
     pub fn deter_step(&self, deter: Tensor<2>, stoch: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
-        let x = elu(
-            self.img_in.forward(Tensor::cat(vec![stoch, action], 1)),
-            1.0,
-        );
+        let x = elu(self.img_in.forward(Tensor::cat(vec![stoch, action], 1)));
         self.gru.forward(x, deter)
     }
 
@@ -398,16 +397,11 @@ impl Rssm {
                 deter = deter * keep.clone();
                 stoch = stoch * keep;
             }
-            let x = elu(
-                stoch.matmul(w_s.clone()) + a_part.clone().narrow(0, step, 1).reshape([b, h]),
-                1.0,
-            );
+            let x =
+                elu(stoch.matmul(w_s.clone()) + a_part.clone().narrow(0, step, 1).reshape([b, h]));
             deter = self.gru.forward(x, deter);
-            let y = elu(
-                deter.clone().matmul(w_h.clone())
-                    + e_part.clone().narrow(0, step, 1).reshape([b, h]),
-                1.0,
-            );
+            let y = elu(deter.clone().matmul(w_h.clone())
+                + e_part.clone().narrow(0, step, 1).reshape([b, h]));
             let (mean, std) = self.split_stats(self.obs2.forward(y));
             stoch = mean.clone() + std.clone() * noise.clone().narrow(0, step, 1).reshape([b, s]);
             deters.push(deter.clone());

@@ -7,6 +7,7 @@
 mod actor;
 mod checkpoint;
 mod common;
+mod elu;
 mod gemm_conv;
 mod nn;
 mod twin_norm;

@@ -1,0 +1,163 @@
+//! ELU as one fused operation with its own backward pass.
+//!
+//! burn's `activation::elu` is five kernels (`x <= 0`, `exp`, `- 1`, `* alpha`, `mask_where`) and
+//! about as many backward ones, each an autodiff node and a pass over memory; `mask_where` alone is a
+//! slow indexed loop on burn's CPU backend. In LOMPO's update at the `paper` shapes (ELU critics and
+//! actor) the composed ELU was half the time: `mask_where` 32% and `expf` 12% of `perf`'s samples
+//! (docs/performance.md, session 18). Here the forward is one pass and the backward one more, from
+//! the saved input (alpha = 1, PyTorch's default and the only value the networks use):
+//!
+//! ```text
+//! y  = x                 if x > 0,   exp(x) - 1   otherwise
+//! dx = dy                if x > 0,   dy exp(x)    if x <= 0,   NaN for a NaN x
+//! ```
+//!
+//! The backward recomputes `exp(x)` from the input, as burn's `exp` backward does, so values and
+//! gradients are the composed ops' to the bit (`tests/it/elu.rs`), with one exception where the fused
+//! op is right and the composed one is not: for `x > 88.7` (`exp` overflows to infinity) burn's
+//! backward adds `0 * inf = NaN` from the masked branch, the fused one gives `dy`. Implemented on
+//! burn's CPU backend; [`elu`] falls back to burn's ops on any other backend.
+
+use burn::backend::autodiff::Autodiff;
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{Backend, Dispatch, Flex, TensorMetadata, backend_extension};
+use burn::tensor::{DType, TensorData};
+use rayon::prelude::*;
+
+use crate::Tensor;
+use crate::flex_util::{contiguous, values};
+use crate::gemm_conv::applies_on;
+
+/// Elements per parallel task: element-wise work, so the split changes no value.
+const CHUNK: usize = 16 * 1024;
+
+/// `x` for `x > 0`, else `exp(x) - 1`, written as burn's `elu` computes it (`x <= 0` picks the
+/// exponential branch, so a NaN input stays NaN either way).
+fn elu_value(x: f32) -> f32 {
+    if x <= 0.0 { x.exp() - 1.0 } else { x }
+}
+
+/// `dy` for `x > 0`, else `dy exp(x)`; NaN for a NaN input, as burn's composed backward gives. The
+/// `+ 0.0` is the zero gradient that burn's `mask_where` backward adds from the other branch: it
+/// turns a `-0.0` into `+0.0` exactly as the composed ops do.
+fn elu_grad(x: f32, dy: f32) -> f32 {
+    if x > 0.0 {
+        dy
+    } else if x <= 0.0 {
+        dy * x.exp() + 0.0
+    } else {
+        x
+    }
+}
+
+/// `f` over `a` (and `b`, element by element) into a new vector, in parallel chunks.
+fn map_elements(a: &[f32], b: Option<&[f32]>, f: impl Fn(f32, f32) -> f32 + Sync) -> Vec<f32> {
+    let mut out = vec![0.0f32; a.len()];
+    out.par_chunks_mut(CHUNK).enumerate().for_each(|(i, o)| {
+        let start = i * CHUNK;
+        let xs = &a[start..start + o.len()];
+        match b {
+            Some(b) => {
+                let ys = &b[start..start + o.len()];
+                for ((o, &x), &y) in o.iter_mut().zip(xs).zip(ys) {
+                    *o = f(x, y);
+                }
+            }
+            None => {
+                for (o, &x) in o.iter_mut().zip(xs) {
+                    *o = f(x, 0.0);
+                }
+            }
+        }
+    });
+    out
+}
+
+/// The fused ELU as a burn backend extension: implemented on burn's CPU backend (`Flex`) and, with
+/// its backward pass, under autodiff.
+#[backend_extension(Flex, Autodiff)]
+pub trait EluBackend: Backend {
+    /// ELU (alpha 1) of `x`, any shape.
+    fn fused_elu(x: FloatTensor<Self>) -> FloatTensor<Self>;
+
+    /// Its input gradient from the input `x` and `dy` (same shape). Not differentiable.
+    fn fused_elu_backward(x: FloatTensor<Self>, dy: FloatTensor<Self>) -> FloatTensor<Self>;
+}
+
+impl EluBackend for Flex {
+    fn fused_elu(x: FloatTensor<Self>) -> FloatTensor<Self> {
+        let shape = x.shape();
+        let x = contiguous(x);
+        let y = map_elements(values(&x), None, |x, _| elu_value(x));
+        FloatTensor::<Flex>::from_data(TensorData::new(y, shape))
+    }
+
+    fn fused_elu_backward(x: FloatTensor<Self>, dy: FloatTensor<Self>) -> FloatTensor<Self> {
+        let shape = x.shape();
+        let (x, dy) = (contiguous(x), contiguous(dy));
+        let dx = map_elements(values(&x), Some(values(&dy)), elu_grad);
+        FloatTensor::<Flex>::from_data(TensorData::new(dx, shape))
+    }
+}
+
+/// The fused op's backward. State: the input `x` (an inner-backend tensor, shared, not copied).
+#[derive(Debug)]
+struct EluBackward;
+
+impl<B: Backend + EluBackend> Backward<B, 1> for EluBackward {
+    type State = FloatTensor<B>;
+
+    fn backward(
+        self,
+        ops: Ops<Self::State, 1>,
+        grads: &mut Gradients,
+        _checkpointer: &mut Checkpointer,
+    ) {
+        let [node_x] = ops.parents;
+        let dy = grads.consume::<B>(&ops.node);
+        if let Some(node) = node_x {
+            grads.register::<B>(node.id, B::fused_elu_backward(ops.state, dy));
+        }
+    }
+}
+
+impl<B: Backend + EluBackend, C: CheckpointStrategy> EluBackend for Autodiff<B, C> {
+    fn fused_elu(x: FloatTensor<Self>) -> FloatTensor<Self> {
+        match EluBackward
+            .prepare::<C>([x.node()])
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => {
+                let x = x.into_primitive();
+                let y = B::fused_elu(x.clone());
+                prep.finish(x, y)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(B::fused_elu(x.into_primitive())),
+        }
+    }
+
+    fn fused_elu_backward(x: FloatTensor<Self>, dy: FloatTensor<Self>) -> FloatTensor<Self> {
+        FloatTensor::<Self>::new(B::fused_elu_backward(
+            x.into_primitive(),
+            dy.into_primitive(),
+        ))
+    }
+}
+
+/// ELU with alpha 1: the fused operation on burn's CPU backend (f32), burn's
+/// `activation::elu` elsewhere.
+///
+/// # Shapes
+/// - `x`: any; returns the same shape
+pub fn elu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    if x.dtype() == DType::F32 && applies_on(&x.device()) {
+        Tensor::from_dispatch(<Dispatch as EluBackend>::fused_elu(x.into_dispatch()))
+    } else {
+        burn::tensor::activation::elu(x, 1.0)
+    }
+}
