@@ -85,8 +85,8 @@ fn special_values_match_burn_and_an_overflowing_exp_gives_the_right_gradient() {
         .grad(&g)
         .expect("grad")
         .into_data()
-        .to_vec::<f32>()
-        .unwrap();
+        .try_to_vec::<f32>()
+        .expect("f32 values");
     assert_eq!(dx[0], 2.0);
     assert_eq!(dx[1], 2.0 * (-1.0f32).exp());
     let g_ref = (burn_elu(x.clone()) * 2.0).sum().backward();
@@ -94,8 +94,8 @@ fn special_values_match_burn_and_an_overflowing_exp_gives_the_right_gradient() {
         .grad(&g_ref)
         .expect("grad")
         .into_data()
-        .to_vec::<f32>()
-        .unwrap();
+        .try_to_vec::<f32>()
+        .expect("f32 values");
     assert!(
         dx_ref[0].is_nan(),
         "burn's composed ELU backward no longer gives NaN at x = 100 ({}): update the module docs",
