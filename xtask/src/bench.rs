@@ -26,7 +26,7 @@ const USAGE: &str = "usage: cargo xtask bench [--rounds N] [--reps N] [--shapes 
 Times every training step at each shape with lodac (`lodac bench`) and with its PyTorch peer
 (bench/peer/steps.py in .venv-torch, see bench/peer/README.md), alternating the two in each round,
 on 2 threads, and prints the table (torch ms / lodac ms: above 1, lodac is faster). With --eval-run,
-also times `lodac eval` of that agent run (100 episodes per reward, both rewards). The table is
+also times `lodac eval` of that agent run (100 episodes from pixels; one pass gives both rewards). The table is
 written to --out (default target/bench/steps.md).";
 
 fn parse(args: &[String]) -> anyhow::Result<Options> {
@@ -250,7 +250,7 @@ pub fn bench(root: &Path, args: &[String]) -> anyhow::Result<()> {
         )?;
         writeln!(
             table,
-            "\n`lodac eval --run {}` (100 episodes from pixels per reward, deterministic and stochastic): {:.1} s",
+            "\n`lodac eval --run {}` (100 episodes from pixels, one pass for the deterministic and the stochastic reward): {:.1} s",
             run.display(),
             t0.elapsed().as_secs_f64()
         )?;
