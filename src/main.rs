@@ -12,6 +12,12 @@ use tracing_subscriber::EnvFilter;
 
 use cli::{Cli, Command};
 
+/// mimalloc instead of glibc's malloc: burn allocates every op's output afresh, and glibc hands
+/// allocations above its mmap threshold back to the OS on free, so each step faulted in and zeroed
+/// new pages (1.4-1.8x of the `cpu` world-model step and of several agent updates, docs/performance.md).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     init_tracing(&cli);
