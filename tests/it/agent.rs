@@ -135,7 +135,8 @@ fn trains_an_agent_and_evaluates_it_from_pixels() {
 /// `--resume` may change an agent's learning rates. LODAC and LODAC-neutral driven to divergence that
 /// way (all four of their rates at 1: the temperature's and the CQL multiplier's log-scalars run off,
 /// and a gradient norm overflows, after 100-800 updates) stop, naming the metric and the last good
-/// checkpoint, and `--resume` with sane rates continues from it. The other three agents stay finite
+/// checkpoint, and that checkpoint loads at its update with the preset's rates (it is already run
+/// off, so it cannot train on: docs/reliability.md). The other three agents stay finite
 /// with every rate at 1 (gradient clipping and Adam's bounded steps; LOMPO measured to 10 000 updates;
 /// its NaN at update 22 before session 18 was burn's ELU backward, `0 * inf` where `exp` overflowed,
 /// fixed by `lodac_nn::elu`), so for them the test checks the resume with changed rates.
@@ -197,8 +198,8 @@ fn a_resume_may_change_the_learning_rates_and_a_diverged_agent_continues_from_it
             args.extend(["--set", rate.as_str()]);
         }
         let out = train(&args);
-        let mut last_iterations = String::new();
-        if diverges {
+        // The iterations done when this branch ends: resuming to them trains nothing more.
+        let done = if diverges {
             assert!(
                 !out.status.success(),
                 "{algo}: learning rates of 1 did not diverge"
@@ -221,12 +222,12 @@ fn a_resume_may_change_the_learning_rates_and_a_diverged_agent_continues_from_it
             let checkpoint = (failed - 1) / 10 * 10;
             let at_checkpoint = format!("agent.iterations={}", checkpoint / 10);
             let out = ok(train(&["--resume", "--set", &at_checkpoint]));
-            last_iterations = at_checkpoint.clone();
             assert!(
                 stdout(&out).contains(&format!("{checkpoint} updates (0 this run)")),
                 "{}",
                 stdout(&out)
             );
+            at_checkpoint
         } else {
             let out = ok(out);
             // Resumed at the debug preset's 2 iterations x 10 updates.
@@ -241,15 +242,10 @@ fn a_resume_may_change_the_learning_rates_and_a_diverged_agent_continues_from_it
                 config.contains("critic_lr = 1.0"),
                 "{algo}: the new rate is stored"
             );
-        }
-        // The iterations done so far: resuming to them trains nothing more.
-        let done = if diverges {
-            last_iterations.as_str()
-        } else {
-            "agent.iterations=4"
+            "agent.iterations=4".to_string()
         };
         // Other keys still may not change on resume.
-        let out = train(&["--resume", "--set", done, "--set", "run.seed=9"]);
+        let out = train(&["--resume", "--set", &done, "--set", "run.seed=9"]);
         assert!(!out.status.success(), "{algo}: a changed seed was accepted");
         // Another algorithm's section is not this agent's configuration: a change there (a new key
         // in a preset, say) resumes; the same change in its own section does not.
@@ -258,9 +254,9 @@ fn a_resume_may_change_the_learning_rates_and_a_diverged_agent_continues_from_it
         } else {
             "lodac.gamma=0.9"
         };
-        ok(train(&["--resume", "--set", done, "--set", other]));
+        ok(train(&["--resume", "--set", &done, "--set", other]));
         let own = format!("{section}.gamma=0.9");
-        let out = train(&["--resume", "--set", done, "--set", &own]);
+        let out = train(&["--resume", "--set", &done, "--set", &own]);
         assert!(
             !out.status.success(),
             "{algo}: a changed {own} was accepted"

@@ -7,13 +7,12 @@
 use lodac_nn::elu::elu;
 use lodac_nn::{Distribution, Tensor, TensorData, default_device, gemm_conv::applies_on, seed};
 
+fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().try_to_vec::<f32>().expect("f32 values")
+}
+
 fn bits<const D: usize>(t: Tensor<D>) -> Vec<u32> {
-    t.into_data()
-        .try_to_vec::<f32>()
-        .expect("f32 values")
-        .iter()
-        .map(|v| v.to_bits())
-        .collect()
+    host(t).iter().map(|v| v.to_bits()).collect()
 }
 
 fn burn_elu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
@@ -81,21 +80,11 @@ fn special_values_match_burn_and_an_overflowing_exp_gives_the_right_gradient() {
     let x =
         Tensor::<1>::from_data(TensorData::new(vec![100.0f32, -1.0], [2]), &device).require_grad();
     let g = (elu(x.clone()) * 2.0).sum().backward();
-    let dx = x
-        .grad(&g)
-        .expect("grad")
-        .into_data()
-        .try_to_vec::<f32>()
-        .expect("f32 values");
+    let dx = host(x.grad(&g).expect("grad"));
     assert_eq!(dx[0], 2.0);
     assert_eq!(dx[1], 2.0 * (-1.0f32).exp());
     let g_ref = (burn_elu(x.clone()) * 2.0).sum().backward();
-    let dx_ref = x
-        .grad(&g_ref)
-        .expect("grad")
-        .into_data()
-        .try_to_vec::<f32>()
-        .expect("f32 values");
+    let dx_ref = host(x.grad(&g_ref).expect("grad"));
     assert!(
         dx_ref[0].is_nan(),
         "burn's composed ELU backward no longer gives NaN at x = 100 ({}): update the module docs",
