@@ -2,6 +2,8 @@
 //! updates, checkpoint, the evaluation report (deterministic and stochastic reward, normalized scores,
 //! histograms, GIFs), and clear errors for a missing world model or agent.
 
+use std::process::Command;
+
 use crate::common;
 
 use common::{lodac, ok, stderr, stdout};
@@ -132,14 +134,14 @@ fn trains_an_agent_and_evaluates_it_from_pixels() {
     );
 }
 
-/// `--resume` may change an agent's learning rates. LODAC and LODAC-neutral driven to divergence that
-/// way (all four of their rates at 1: the temperature's and the CQL multiplier's log-scalars run off,
-/// and a gradient norm overflows, after 100-800 updates) stop, naming the metric and the last good
-/// checkpoint, and that checkpoint loads at its update with the preset's rates (it is already run
-/// off, so it cannot train on: docs/reliability.md). The other three agents stay finite
-/// with every rate at 1 (gradient clipping and Adam's bounded steps; LOMPO measured to 10 000 updates;
-/// its NaN at update 22 before session 18 was burn's ELU backward, `0 * inf` where `exp` overflowed,
-/// fixed by `lodac_nn::elu`), so for them the test checks the resume with changed rates.
+/// `--resume` may change an agent's learning rates (here all of them to 1), and an agent driven to
+/// NaN stops, naming the metric and its last good checkpoint (or saying that none exists yet), and
+/// continues from that checkpoint with sane rates. The NaN is injected into one `B_latent` reward
+/// (`LODAC_INJECT_NAN_AT_UPDATE`), so that it runs through each agent's real losses and update on
+/// every CPU. Learning rates of 1 do not do that reliably for the agents: LODAC diverged after
+/// 100-800 updates on an AVX-512 EPYC and stayed finite for 2000 on an AVX2 one (its temperature
+/// stalls where Adam's squared gradient overflows), and the other agents clip their gradients
+/// (docs/reliability.md). The world model's test drives it to NaN with a rate of 1.
 #[test]
 fn a_resume_may_change_the_learning_rates_and_a_diverged_agent_continues_from_its_checkpoint() {
     let tmp = tempfile::tempdir().expect("tempdir");
@@ -155,8 +157,8 @@ fn a_resume_may_change_the_learning_rates_and_a_diverged_agent_continues_from_it
         ("lodac-o", "lodac_o"),
     ] {
         let run = path(algo);
-        let train = |extra: &[&str]| {
-            let mut args = vec![
+        let base = |run: &str| -> Vec<String> {
+            [
                 "agent",
                 "train",
                 "--algo",
@@ -166,86 +168,95 @@ fn a_resume_may_change_the_learning_rates_and_a_diverged_agent_continues_from_it
                 "--preset",
                 "debug",
                 "--run-dir",
-                &run,
+                run,
                 "--set",
                 "agent.checkpoint_every=1",
-            ];
-            args.extend(extra);
-            lodac(&args)
+            ]
+            .map(String::from)
+            .to_vec()
         };
+        let run_with = |run: &str, extra: &[String], nan_at: Option<u64>| {
+            let mut cmd = Command::new(env!("CARGO_BIN_EXE_lodac"));
+            cmd.args(base(run)).args(extra);
+            if let Some(update) = nan_at {
+                cmd.env("LODAC_INJECT_NAN_AT_UPDATE", update.to_string());
+            }
+            cmd.output().expect("run lodac")
+        };
+        let train = |extra: &[&str]| {
+            let extra: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
+            run_with(&run, &extra, None)
+        };
+        let rate_keys: &[&str] = match section {
+            "lodac" => &["critic_lr", "actor_lr", "alpha_lr", "cql_alpha_lr"],
+            "combo" => &["critic_lr", "actor_lr", "alpha_lr"],
+            _ => &["critic_lr", "actor_lr"],
+        };
+        let resume = |iterations: u64, rate: &str| -> Vec<String> {
+            let mut args = vec![
+                "--resume".to_string(),
+                "--set".to_string(),
+                format!("agent.iterations={iterations}"),
+            ];
+            for key in rate_keys {
+                args.extend(["--set".to_string(), format!("{section}.{key}={rate}")]);
+            }
+            args
+        };
+
+        // NaN before the first checkpoint: nothing to go back to.
+        let out = run_with(&path(&format!("{algo}-early")), &[], Some(5));
+        assert!(!out.status.success(), "{algo}: the NaN was not caught");
+        let err = stderr(&out);
+        assert!(
+            err.contains("update 5: ") && err.contains(" = NaN"),
+            "{err}"
+        );
+        assert!(
+            err.contains("no agent checkpoint has been written yet"),
+            "{err}"
+        );
+
         ok(train(&[]));
         if algo == "lompo" {
             common::store_config_with_old_key_names(&tmp.path().join(algo));
         }
-        let diverges = section == "lodac";
-        let mut rates = vec![
-            format!("{section}.critic_lr=1"),
-            format!("{section}.actor_lr=1"),
-        ];
-        if diverges {
-            rates.push(format!("{section}.alpha_lr=1"));
-            rates.push(format!("{section}.cql_alpha_lr=1"));
-        }
-        // 200 iterations of 10 updates give LODAC room to diverge (near update 100 on one debug
-        // world model, 700-800 on another); the others stop at 4.
-        let iterations = if diverges {
-            "agent.iterations=200"
-        } else {
-            "agent.iterations=4"
-        };
-        let mut args = vec!["--resume", "--set", iterations];
-        for rate in &rates {
-            args.extend(["--set", rate.as_str()]);
-        }
-        let out = train(&args);
-        // The iterations done when this branch ends: resuming to them trains nothing more.
-        let done = if diverges {
-            assert!(
-                !out.status.success(),
-                "{algo}: learning rates of 1 did not diverge"
-            );
-            let err = stderr(&out);
-            assert!(err.contains(" = NaN") || err.contains(" = inf"), "{err}");
-            assert!(err.contains("the last good checkpoint is"), "{err}");
-            // The last good checkpoint is the last one written (every 10 updates) before the update
-            // that failed, and it loads with the preset's rates. It cannot train on from there: the
-            // log-scalars ran off over hundreds of updates, so that checkpoint is finite but already
-            // diverged (critic loss about 1e19 at update 710 on this data), and its next updates
-            // overflow at any rate. A sudden NaN from a healthy state (LOMPO's, before the ELU fix)
-            // did continue from it (docs/reliability.md).
-            let failed: u64 = err
-                .split("update ")
-                .nth(1)
-                .and_then(|rest| rest.split(':').next())
-                .and_then(|n| n.parse().ok())
-                .unwrap_or_else(|| panic!("no failing update in {err}"));
-            let checkpoint = (failed - 1) / 10 * 10;
-            let at_checkpoint = format!("agent.iterations={}", checkpoint / 10);
-            let out = ok(train(&["--resume", "--set", &at_checkpoint]));
-            assert!(
-                stdout(&out).contains(&format!("{checkpoint} updates (0 this run)")),
-                "{}",
-                stdout(&out)
-            );
-            at_checkpoint
-        } else {
-            let out = ok(out);
-            // Resumed at the debug preset's 2 iterations x 10 updates.
-            assert!(
-                stdout(&out).contains("40 updates (20 this run)"),
-                "{algo}: {}",
-                stdout(&out)
-            );
-            let config = std::fs::read_to_string(tmp.path().join(algo).join("config.toml"))
-                .expect("config.toml");
-            assert!(
-                config.contains("critic_lr = 1.0"),
-                "{algo}: the new rate is stored"
-            );
-            "agent.iterations=4".to_string()
-        };
+        // Every rate to 1 on resume: trains on from the debug preset's 2 iterations x 10 updates,
+        // and the new rates are stored.
+        let out = ok(run_with(&run, &resume(4, "1"), None));
+        assert!(
+            stdout(&out).contains("40 updates (20 this run)"),
+            "{algo}: {}",
+            stdout(&out)
+        );
+        let config = std::fs::read_to_string(tmp.path().join(algo).join("config.toml"))
+            .expect("config.toml");
+        assert!(
+            config.contains("critic_lr = 1.0"),
+            "{algo}: the new rate is stored"
+        );
+        // A NaN at update 45 stops the run, naming the metric and the checkpoint of update 40 ...
+        let out = run_with(&run, &resume(6, "1"), Some(45));
+        assert!(!out.status.success(), "{algo}: the NaN was not caught");
+        let err = stderr(&out);
+        assert!(
+            err.contains("update 45: ") && err.contains(" = NaN"),
+            "{err}"
+        );
+        assert!(
+            err.contains("the last good checkpoint is") && err.contains("agent.safetensors"),
+            "{err}"
+        );
+        // ... from which a resume with sane rates trains on to the end.
+        let out = ok(run_with(&run, &resume(6, "0.0003"), None));
+        assert!(
+            stdout(&out).contains("60 updates (20 this run)"),
+            "{algo}: {}",
+            stdout(&out)
+        );
+        let done = "agent.iterations=6";
         // Other keys still may not change on resume.
-        let out = train(&["--resume", "--set", &done, "--set", "run.seed=9"]);
+        let out = train(&["--resume", "--set", done, "--set", "run.seed=9"]);
         assert!(!out.status.success(), "{algo}: a changed seed was accepted");
         // Another algorithm's section is not this agent's configuration: a change there (a new key
         // in a preset, say) resumes; the same change in its own section does not.
@@ -254,9 +265,9 @@ fn a_resume_may_change_the_learning_rates_and_a_diverged_agent_continues_from_it
         } else {
             "lodac.gamma=0.9"
         };
-        ok(train(&["--resume", "--set", &done, "--set", other]));
+        ok(train(&["--resume", "--set", done, "--set", other]));
         let own = format!("{section}.gamma=0.9");
-        let out = train(&["--resume", "--set", &done, "--set", &own]);
+        let out = train(&["--resume", "--set", done, "--set", &own]);
         assert!(
             !out.status.success(),
             "{algo}: a changed {own} was accepted"

@@ -17,4 +17,6 @@ mod train;
 pub use buffers::{RolloutPolicy, latent_buffer, push_rollout, synthetic_rollout};
 pub use config::OfflineConfig;
 pub use evaluate::{EvalEpisode, LatentFilter, evaluate_policy, evaluate_protocol, render_episode};
-pub use train::{OfflineRun, OfflineState, OfflineSummary, agent_checkpoint, train_offline};
+pub use train::{
+    INJECT_NAN_ENV, OfflineRun, OfflineState, OfflineSummary, agent_checkpoint, train_offline,
+};

@@ -136,6 +136,25 @@ fn latent(
     Ok(buffer)
 }
 
+/// The environment variable of the fault-injection hook for reliability tests: with
+/// `LODAC_INJECT_NAN_AT_UPDATE=N`, the `B_latent` rows of update `N` get a NaN reward, so that a NaN
+/// runs through the agent's real losses and update, as a corrupted input or an overflow would. Used by
+/// `tests/it/agent.rs` to drive every agent to NaN on any CPU: learning rates of 1 do so for the world
+/// model within three steps, but for the agents only on some CPUs (docs/reliability.md). Unset in
+/// normal use; a value that is not a number is an error, not ignored.
+pub const INJECT_NAN_ENV: &str = "LODAC_INJECT_NAN_AT_UPDATE";
+
+fn injected_nan_update() -> anyhow::Result<Option<u64>> {
+    match std::env::var(INJECT_NAN_ENV) {
+        Ok(v) => v
+            .trim()
+            .parse()
+            .map(Some)
+            .with_context(|| format!("{INJECT_NAN_ENV} = {v:?} is not an update number")),
+        Err(_) => Ok(None),
+    }
+}
+
 /// Run (or continue) Algorithm 1 with `agent` (built by the caller from the same config and seed as the
 /// run being resumed). `seeds` is the run's `agent` node of the seed tree.
 pub fn train_offline(
@@ -147,6 +166,7 @@ pub fn train_offline(
 ) -> anyhow::Result<OfflineSummary> {
     let cfg = run.config;
     cfg.validate().map_err(anyhow::Error::msg)?;
+    let inject_nan_at = injected_nan_update()?;
     let started = Instant::now();
     let ck_dir = run.dir.join("checkpoints");
     std::fs::create_dir_all(&ck_dir).with_context(|| format!("creating {}", ck_dir.display()))?;
@@ -225,7 +245,10 @@ pub fn train_offline(
         // Lines 18-22: actor-critic updates on batches from both buffers.
         let mut rng = seeds.child("batches").index(iteration).rng();
         for _ in 0..cfg.actor_critic_steps {
-            let real = b_latent.sample(real_rows, &mut rng);
+            let mut real = b_latent.sample(real_rows, &mut rng);
+            if inject_nan_at == Some(agent.updates() + 1) {
+                real.rewards[0] = f32::NAN;
+            }
             let model = synthetic.sample(synthetic_rows, &mut rng);
             let metrics = agent.update(&real, &model);
             let updates = agent.updates();
