@@ -1,25 +1,27 @@
 #!/usr/bin/env bash
-# The LODAC ablations of docs/walker.md on the medium dataset (leads 3 and 4), each a `lodac pipeline`
-# of one agent (LODAC, or LODAC-neutral for a name that starts with `neutral-`) in the medium world
-# model of scripts/walker.sh (run that first, at least with `DATASETS=medium UNTIL=world-model`),
-# seed 0, `cpu` preset plus the settings below. Resumable and
+# The LODAC ablations of docs/walker.md (leads 3 and 4 on medium, the expert leads of session 19), each
+# a `lodac pipeline` of one agent (LODAC, or LODAC-neutral for a name that starts with `neutral-`) in
+# the dataset's world model of scripts/walker.sh (run that first, at least with
+# `DATASETS=<dataset> UNTIL=world-model`), seed 0, `cpu` preset plus the settings below. Resumable and
 # content-addressed like scripts/walker.sh: rerun after an interruption.
 #
-#   scripts/walker-ablations.sh                  # every ablation, one after the other
+#   scripts/walker-ablations.sh                  # every medium ablation, one after the other
 #   ABLATIONS="alpha-lr-3e-3 cql-fixed-1" scripts/walker-ablations.sh
 #   PARALLEL=1 scripts/walker-ablations.sh       # all at once, one process and one rayon thread each
+#   DATASET=expert ABLATIONS="real-0.75" scripts/walker-ablations.sh
 #
-# Logs and records: runs/walker-logs/medium-seed0-<agent>-<ablation>.{log,json}.
+# Logs and records: runs/walker-logs/<dataset>-seed0-<agent>-<ablation>.{log,json}.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 LODAC=${LODAC:-}
 SEED=${SEED:-0}
 PARALLEL=${PARALLEL:-}
+DATASET=${DATASET:-medium}
 LOGS=runs/walker-logs
-data=data/walker_walk/medium-stochastic
+data=data/walker_walk/$DATASET-stochastic
 mkdir -p "$LOGS"
-[[ -f "$data/manifest.json" ]] || { echo "no $data: run DATASETS=medium scripts/walker.sh first" >&2; exit 1; }
+[[ -f "$data/manifest.json" ]] || { echo "no $data: run DATASETS=$DATASET scripts/walker.sh first" >&2; exit 1; }
 
 if [[ -z "$LODAC" ]]; then
   cargo build --release --features mujoco
@@ -36,6 +38,15 @@ declare -A SETTINGS=(
   [cql-fixed-1]="lodac.cql_lagrange=false lodac.cql_weight=1.0"
   # Lead 4: LODAC-neutral beside alpha-lr-3e-3, for the paper's CVaR-against-mean comparison.
   [neutral-alpha-lr-3e-3]="lodac.cql_alpha_lr=0.003"
+  # Expert (session 19): CODAC's multiplier rate, so that the CQL term, which pushes Q up at the data's
+  # actions, stays on for thousands of updates instead of switching off by 2000.
+  [alpha-lr-3e-4]="lodac.cql_alpha_lr=0.0003"
+  # Expert (session 19): a fixed CQL weight 5 (COMBO's range is 0.5-5), a push-down on the values of
+  # the states the model invents that never switches off.
+  [cql-fixed-5]="lodac.cql_lagrange=false lodac.cql_weight=5.0"
+  # Expert (session 19): three quarters of each batch from B_latent (real rewards), a quarter from the
+  # model's rollouts, whose reward head is optimistic off the expert's states.
+  [real-0.75]="lodac.batch_real=192 lodac.batch_synthetic=64"
 )
 ABLATIONS=${ABLATIONS:-"soft-backup alpha-lr-3e-3 cql-fixed-1 neutral-alpha-lr-3e-3"}
 
@@ -47,7 +58,7 @@ run() {
   [[ -n "$PARALLEL" ]] && env=(RAYON_NUM_THREADS=1)
   env "${env[@]}" "$LODAC" pipeline --task walker_walk --dataset-dir "$data" --algo "$algo" \
     --preset cpu --set run.seed="$SEED" "${sets[@]}" \
-    --record "$LOGS/medium-seed$SEED-$algo-${name#neutral-}.json" >> "$LOGS/medium-seed$SEED-$algo-${name#neutral-}.log" 2>&1
+    --record "$LOGS/$DATASET-seed$SEED-$algo-${name#neutral-}.json" >> "$LOGS/$DATASET-seed$SEED-$algo-${name#neutral-}.log" 2>&1
 }
 
 for name in $ABLATIONS; do
