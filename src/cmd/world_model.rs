@@ -335,9 +335,13 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
     let started = std::time::Instant::now();
     let first_step = learner.step;
     let step_seeds = wm_seeds.child("step");
+    let inject_nan_at = lodac_algos::offline::injected_nan_update()?;
     while learner.step < wm.steps {
         let mut rng = step_seeds.index(learner.step).rng();
-        let sample = dataset.sample_sequences(&mut rng, wm.batch, wm.seq_len)?;
+        let mut sample = dataset.sample_sequences(&mut rng, wm.batch, wm.seq_len)?;
+        if inject_nan_at == Some(learner.step + 1) {
+            sample.reward[0] = f32::NAN;
+        }
         let batch = WmBatch::from(&sample);
         let m = learner.train_step(&batch, &mut rng).map_err(|e| {
             if checkpoint.is_file() {

@@ -18,5 +18,6 @@ pub use buffers::{RolloutPolicy, latent_buffer, push_rollout, synthetic_rollout}
 pub use config::OfflineConfig;
 pub use evaluate::{EvalEpisode, LatentFilter, evaluate_policy, evaluate_protocol, render_episode};
 pub use train::{
-    INJECT_NAN_ENV, OfflineRun, OfflineState, OfflineSummary, agent_checkpoint, train_offline,
+    INJECT_NAN_ENV, OfflineRun, OfflineState, OfflineSummary, agent_checkpoint,
+    injected_nan_update, train_offline,
 };

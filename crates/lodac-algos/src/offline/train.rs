@@ -137,14 +137,16 @@ fn latent(
 }
 
 /// The environment variable of the fault-injection hook for reliability tests: with
-/// `LODAC_INJECT_NAN_AT_UPDATE=N`, the `B_latent` rows of update `N` get a NaN reward, so that a NaN
-/// runs through the agent's real losses and update, as a corrupted input or an overflow would. Used by
-/// `tests/it/agent.rs` to drive every agent to NaN on any CPU: learning rates of 1 do so for the world
-/// model within three steps, but for the agents only on some CPUs (docs/reliability.md). Unset in
-/// normal use; a value that is not a number is an error, not ignored.
+/// `LODAC_INJECT_NAN_AT_UPDATE=N`, update `N` of an agent (its first `B_latent` row) or of the world
+/// model (its first sequence's first step) gets a NaN reward, so that a NaN runs through the real
+/// losses and update, as a corrupted input or an overflow would. Used by `tests/it/agent.rs` and
+/// `tests/it/world_model.rs` to drive training to NaN from a healthy state on any CPU: learning rates
+/// of 1 do so for the agents only on some CPUs, and they wreck the weights before a loss shows it
+/// (docs/reliability.md). Unset in normal use; a value that is not a number is an error, not ignored.
 pub const INJECT_NAN_ENV: &str = "LODAC_INJECT_NAN_AT_UPDATE";
 
-fn injected_nan_update() -> anyhow::Result<Option<u64>> {
+/// The update of [`INJECT_NAN_ENV`], if set.
+pub fn injected_nan_update() -> anyhow::Result<Option<u64>> {
     match std::env::var(INJECT_NAN_ENV) {
         Ok(v) => v
             .trim()
