@@ -346,7 +346,7 @@ fn divergence_names_the_last_good_checkpoint_or_says_there_is_none() {
     let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_lodac"));
     let args = debug_world_model_args(data.to_str().expect("utf8"), run.to_str().expect("utf8"));
     let out = cmd
-        .args(&args)
+        .args(args)
         .args(["--set", "world_model.checkpoint_every=1", "--resume"])
         .args(["--set", "world_model.steps=20"])
         .env("LODAC_INJECT_NAN_AT_UPDATE", "15")
