@@ -363,6 +363,13 @@ fn with_task(layers: &ConfigArgs, task: &str) -> ConfigArgs {
 const WAIT_POLL: std::time::Duration = std::time::Duration::from_secs(1);
 
 /// The run-directory error behind `error`, if there is one.
+/// The claim folder of a stage in `dir`: its sibling `<name>.claim` (it holds only a `.lock`).
+fn claim_dir(dir: &Path) -> PathBuf {
+    let mut name = dir.file_name().unwrap_or_default().to_os_string();
+    name.push(".claim");
+    dir.with_file_name(name)
+}
+
 fn run_dir_error(error: &anyhow::Error) -> Option<&RunDirError> {
     error.chain().find_map(|c| c.downcast_ref())
 }
@@ -429,6 +436,11 @@ impl Stage {
             std::thread::sleep(WAIT_POLL);
         };
         let mut retried = false;
+        // The claim: a lock held from before the work until `done.json` is written. The work's own
+        // lock (its run directory's, or `eval/`'s) is released when the work returns, before the
+        // stage is marked done; a second process that looked in that gap found the stage neither
+        // held nor done and ran it again (`tests/it/pipeline.rs` caught it under load, session 19).
+        let claim_dir = claim_dir(dir);
         let reused = loop {
             if self.done() {
                 break true;
@@ -436,6 +448,18 @@ impl Stage {
             if let Some(pid) = lodac_log::run_dir::held_by(dir) {
                 wait(Some(pid));
                 continue;
+            }
+            let _claim = match lodac_log::run_dir::lock_folder(&claim_dir) {
+                Ok(claim) => claim,
+                Err(RunDirError::Locked(_, pid)) => {
+                    wait(pid);
+                    continue;
+                }
+                Err(e) => return Err(e.into()),
+            };
+            // Finished by the process whose claim we waited for.
+            if self.done() {
+                break true;
             }
             match work().and_then(|()| self.mark_done()) {
                 Ok(()) => break false,
