@@ -47,6 +47,10 @@ declare -A SETTINGS=(
   # Expert (session 19): three quarters of each batch from B_latent (real rewards), a quarter from the
   # model's rollouts, whose reward head is optimistic off the expert's states.
   [real-0.75]="lodac.batch_real=192 lodac.batch_synthetic=64"
+  # Expert (session 19): almost no model rollouts in the batches (255 B_latent rows with real rewards
+  # and 1 synthetic row; the key's range starts at 1): whether the model's optimistic rewards are what
+  # keeps LODAC down on expert.
+  [real-255]="lodac.batch_real=255 lodac.batch_synthetic=1"
 )
 ABLATIONS=${ABLATIONS:-"soft-backup alpha-lr-3e-3 cql-fixed-1 neutral-alpha-lr-3e-3"}
 
