@@ -204,14 +204,16 @@ fn a_resume_may_change_the_learning_rates_and_a_diverged_agent_continues_from_it
             args
         };
 
+        // A run stopped by the NaN at `update`: its error, which names the update and the metric.
+        let stopped_at = |out: &std::process::Output, update: u64| -> String {
+            assert!(!out.status.success(), "{algo}: the NaN was not caught");
+            let err = stderr(out);
+            let at = format!("update {update}: ");
+            assert!(err.contains(&at) && err.contains(" = NaN"), "{err}");
+            err
+        };
         // NaN before the first checkpoint: nothing to go back to.
-        let out = run_with(&path(&format!("{algo}-early")), &[], Some(5));
-        assert!(!out.status.success(), "{algo}: the NaN was not caught");
-        let err = stderr(&out);
-        assert!(
-            err.contains("update 5: ") && err.contains(" = NaN"),
-            "{err}"
-        );
+        let err = stopped_at(&run_with(&path(&format!("{algo}-early")), &[], Some(5)), 5);
         assert!(
             err.contains("no agent checkpoint has been written yet"),
             "{err}"
@@ -236,13 +238,7 @@ fn a_resume_may_change_the_learning_rates_and_a_diverged_agent_continues_from_it
             "{algo}: the new rate is stored"
         );
         // A NaN at update 45 stops the run, naming the metric and the checkpoint of update 40 ...
-        let out = run_with(&run, &resume(6, "1"), Some(45));
-        assert!(!out.status.success(), "{algo}: the NaN was not caught");
-        let err = stderr(&out);
-        assert!(
-            err.contains("update 45: ") && err.contains(" = NaN"),
-            "{err}"
-        );
+        let err = stopped_at(&run_with(&run, &resume(6, "1"), Some(45)), 45);
         assert!(
             err.contains("the last good checkpoint is") && err.contains("agent.safetensors"),
             "{err}"
