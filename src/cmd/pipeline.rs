@@ -362,7 +362,6 @@ fn with_task(layers: &ConfigArgs, task: &str) -> ConfigArgs {
 /// How often a pipeline waiting for another process's stage looks again.
 const WAIT_POLL: std::time::Duration = std::time::Duration::from_secs(1);
 
-/// The run-directory error behind `error`, if there is one.
 /// The claim folder of a stage in `dir`: its sibling `<name>.claim` (it holds only a `.lock`).
 fn claim_dir(dir: &Path) -> PathBuf {
     let mut name = dir.file_name().unwrap_or_default().to_os_string();
@@ -370,6 +369,7 @@ fn claim_dir(dir: &Path) -> PathBuf {
     dir.with_file_name(name)
 }
 
+/// The run-directory error behind `error`, if there is one.
 fn run_dir_error(error: &anyhow::Error) -> Option<&RunDirError> {
     error.chain().find_map(|c| c.downcast_ref())
 }

@@ -2,8 +2,6 @@
 //! updates, checkpoint, the evaluation report (deterministic and stochastic reward, normalized scores,
 //! histograms, GIFs), and clear errors for a missing world model or agent.
 
-use std::process::Command;
-
 use crate::common;
 
 use common::{lodac, ok, stderr, stdout};
@@ -176,12 +174,7 @@ fn a_resume_may_change_the_learning_rates_and_a_diverged_agent_continues_from_it
             .to_vec()
         };
         let run_with = |run: &str, extra: &[String], nan_at: Option<u64>| {
-            let mut cmd = Command::new(env!("CARGO_BIN_EXE_lodac"));
-            cmd.args(base(run)).args(extra);
-            if let Some(update) = nan_at {
-                cmd.env("LODAC_INJECT_NAN_AT_UPDATE", update.to_string());
-            }
-            cmd.output().expect("run lodac")
+            common::lodac_injecting_nan(&[base(run), extra.to_vec()].concat(), nan_at)
         };
         let train = |extra: &[&str]| {
             let extra: Vec<String> = extra.iter().map(|s| s.to_string()).collect();

@@ -343,15 +343,11 @@ fn divergence_names_the_last_good_checkpoint_or_says_there_is_none() {
     // pending: its loss at step 15 was the NaN), and a resume at the same sane rate trains to the end.
     let run = tmp.path().join("injected");
     ok(train(&run, &["--set", "world_model.steps=10"]));
-    let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_lodac"));
-    let args = debug_world_model_args(data.to_str().expect("utf8"), run.to_str().expect("utf8"));
-    let out = cmd
-        .args(args)
-        .args(["--set", "world_model.checkpoint_every=1", "--resume"])
-        .args(["--set", "world_model.steps=20"])
-        .env("LODAC_INJECT_NAN_AT_UPDATE", "15")
-        .output()
-        .expect("run lodac");
+    let mut args =
+        debug_world_model_args(data.to_str().expect("utf8"), run.to_str().expect("utf8")).to_vec();
+    args.extend(["--set", "world_model.checkpoint_every=1", "--resume"]);
+    args.extend(["--set", "world_model.steps=20"]);
+    let out = common::lodac_injecting_nan(&args, Some(15));
     assert!(!out.status.success(), "the NaN was not caught");
     let err = stderr(&out);
     assert!(err.contains("non-finite loss at step 15"), "{err}");

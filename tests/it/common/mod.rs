@@ -6,11 +6,18 @@ use std::process::{Command, Output};
 
 /// Run `lodac` with `args` from the repository root.
 pub fn lodac(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_lodac"))
-        .args(args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("run lodac")
+    lodac_injecting_nan(args, None)
+}
+
+/// [`lodac`], with a NaN injected into the reward of update `nan_at` of the training it runs
+/// (`lodac_algos::offline::INJECT_NAN_ENV`), if given.
+pub fn lodac_injecting_nan<S: AsRef<std::ffi::OsStr>>(args: &[S], nan_at: Option<u64>) -> Output {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_lodac"));
+    cmd.args(args).current_dir(env!("CARGO_MANIFEST_DIR"));
+    if let Some(update) = nan_at {
+        cmd.env(lodac_algos::offline::INJECT_NAN_ENV, update.to_string());
+    }
+    cmd.output().expect("run lodac")
 }
 
 /// Standard output as text.
