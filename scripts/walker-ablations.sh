@@ -51,6 +51,12 @@ declare -A SETTINGS=(
   # and 1 synthetic row; the key's range starts at 1): whether the model's optimistic rewards are what
   # keeps LODAC down on expert.
   [real-255]="lodac.batch_real=255 lodac.batch_synthetic=1"
+  # Expert (session 20): TD3+BC's imitation term on the B_latent rows, at TD3+BC's alpha 2.5 and at a
+  # weaker imitation (alpha 10): not in the paper, V-D4RL's finding that imitation is what works on
+  # narrow expert data (lodac.bc_alpha in docs/algorithms/lodac.md).
+  [bc-2.5]="lodac.bc_alpha=2.5"
+  [bc-10]="lodac.bc_alpha=10.0"
+  [neutral-bc-2.5]="lodac.bc_alpha=2.5"
 )
 ABLATIONS=${ABLATIONS:-"soft-backup alpha-lr-3e-3 cql-fixed-1 neutral-alpha-lr-3e-3"}
 

@@ -172,6 +172,22 @@ pub struct LodacConfig {
     /// Rows per update from `B_synthetic`.
     #[schemars(range(min = 1, max = 65536))]
     pub batch_synthetic: usize,
+    /// TD3+BC's imitation term (Fujimoto and Gu 2021), **not in the paper**, off when omitted (the
+    /// default). With a value `alpha_bc` the actor's loss becomes
+    /// `alpha_bc * L / mean_b |rho_b| + mean((a~ - a)^2)`: `L` is the paper's actor loss
+    /// ([`super::actor_objective`]), scaled by TD3+BC's `lambda = alpha / mean|Q|` so that the
+    /// trade-off does not depend on the return's size, and the squared difference between the
+    /// reparameterised action and the data's is averaged over the `B_latent` rows (the first
+    /// `batch_real`) and the action's entries ([`super::imitation_objective`]). TD3+BC's value: 2.5.
+    /// Why it exists: on narrow expert data every latent-space agent of this project lies still
+    /// (docs/walker.md), as V-D4RL's Offline DreamerV2 does (4.8 on walker_walk expert, where
+    /// behaviour cloning from pixels scores 91.5; ANCHORS.md section 1).
+    ///
+    /// Left out of the stored `config.toml` when omitted, so that runs made before the key keep their
+    /// stage addresses.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    #[schemars(range(min = 0.0, max = 1000000.0))]
+    pub bc_alpha: Option<f64>,
 }
 
 impl Default for LodacConfig {
@@ -210,6 +226,7 @@ impl Default for LodacConfig {
             cql_alpha_max: 1e6,
             batch_real: 128,
             batch_synthetic: 128,
+            bc_alpha: None,
         }
     }
 }
@@ -277,6 +294,13 @@ impl LodacConfig {
             && !(c.is_finite() && c > 0.0)
         {
             return Err(format!("lodac.risk_weight_clamp = {c} must be > 0"));
+        }
+        if let Some(a) = self.bc_alpha
+            && !(a.is_finite() && a > 0.0)
+        {
+            return Err(format!(
+                "lodac.bc_alpha = {a} must be > 0 (omit the key for no imitation term)"
+            ));
         }
         Ok(())
     }

@@ -90,7 +90,7 @@ impl Algorithm for Lodac {
             0.0
         };
         update_target(nets, cfg.tau);
-        vec![
+        let mut metrics = vec![
             ("critic_loss", c.critic_loss),
             ("cql_gap", c.cql_gap),
             ("cql_penalty", c.cql_penalty),
@@ -104,7 +104,11 @@ impl Algorithm for Lodac {
             ("actor_grad_norm", a.grad_norm),
             ("temperature_loss", temperature_loss),
             ("temperature", nets.temperature.alpha().into_scalar::<f32>()),
-        ]
+        ];
+        if let Some(mse) = a.imitation_mse {
+            metrics.push(("actor_imitation_mse", mse));
+        }
+        metrics
     }
 
     /// A sample of the tanh-Gaussian policy.

@@ -119,3 +119,30 @@ pub fn actor_objective(
     let entropy_term = (log_prob * beta.reshape([1, 1])).reshape([b]);
     ((entropy_term - rho.clone()).mean(), rho)
 }
+
+/// TD3+BC's actor loss (Fujimoto and Gu 2021, their eq. 3 with an entropy-regularised objective in
+/// place of `-Q`; [`super::LodacConfig::bc_alpha`]): `alpha * objective / mean_b |rho_b| +
+/// mean_{r, j} (a~_{r, j} - a_{r, j})^2`. The scale `mean |rho|` is detached, as TD3+BC's `lambda`.
+///
+/// # Shapes
+/// - `objective`: `[1]` ([`actor_objective`]'s loss); `rho`: `[B]` ([`actor_objective`]'s);
+///   `actions`: `[R, |A|]` reparameterised actions of the `B_latent` rows; `data_actions`: `[R, |A|]`
+/// - returns: (loss `[1]`, the mean squared difference `[1]`)
+pub fn imitation_objective(
+    objective: Tensor<1>,
+    rho: Tensor<1>,
+    actions: Tensor<2>,
+    data_actions: Tensor<2>,
+    alpha: f64,
+) -> (Tensor<1>, Tensor<1>) {
+    // A floor keeps a critic whose values are all exactly zero (a fresh one can be) from dividing by 0.
+    let lambda = rho
+        .detach()
+        .abs()
+        .mean()
+        .clamp_min(1e-6)
+        .recip()
+        .mul_scalar(alpha);
+    let mse = (actions - data_actions).powi_scalar(2).mean();
+    (objective * lambda + mse.clone(), mse)
+}

@@ -26,7 +26,9 @@
 //!    uniform, `pi(z)` and `pi(z')` actions ([`cql_gap`]); penalty `alpha' (omega gap - zeta)`
 //!    ([`cql_penalty`]); Lagrange step of `alpha'` ([`lagrange_loss`]).
 //! 3. Actor ([`update_actor`]): fresh fractions, `a~ ~ pi(.|z)` reparameterised, loss
-//!    `mean(beta log pi - min_k sum_i w p Z_k)` ([`actor_objective`]).
+//!    `mean(beta log pi - min_k sum_i w p Z_k)` ([`actor_objective`]); with the optional
+//!    `lodac.bc_alpha` (not in the paper), TD3+BC's imitation term on the `B_latent` rows
+//!    ([`imitation_objective`]).
 //! 4. Temperature ([`update_temperature`]) to the target entropy `-|A|`.
 //! 5. Polyak update of the target critics ([`update_target`]).
 //!
@@ -48,8 +50,8 @@ pub use config::{Backup, CqlPushUp, FractionKind, LodacConfig};
 pub use fractions::{Fractions, quantile_fractions, random_partition};
 pub use learner::{Lodac, LodacLearner};
 pub use loss::{
-    actor_objective, cql_gap, cql_penalty, lagrange_loss, quantile_huber_loss, risk_weights,
-    td_target,
+    actor_objective, cql_gap, cql_penalty, imitation_objective, lagrange_loss, quantile_huber_loss,
+    risk_weights, td_target,
 };
 pub use update::{
     ActorMetrics, CriticMetrics, LodacNets, LodacOptimizers, update_actor, update_critic,

@@ -13,8 +13,8 @@ use rand::rngs::ChaCha8Rng;
 use super::config::{Backup, CqlPushUp, LodacConfig};
 use super::fractions::quantile_fractions;
 use super::loss::{
-    LN_HALF, actor_objective, cql_gap, cql_penalty, lagrange_loss, quantile_huber_loss,
-    risk_weights, td_target,
+    LN_HALF, actor_objective, cql_gap, cql_penalty, imitation_objective, lagrange_loss,
+    quantile_huber_loss, risk_weights, td_target,
 };
 use crate::shared::{Batch, LogScalar, untracked};
 
@@ -100,6 +100,8 @@ pub struct ActorMetrics {
     pub risk_value: f32,
     /// Global gradient norm of the actor step.
     pub grad_norm: f32,
+    /// With `lodac.bc_alpha`: the imitation term's mean squared action difference on `B_latent`.
+    pub imitation_mse: Option<f32>,
     /// `log pi(a~|z)`, detached, `[B, 1]`.
     pub log_prob: Tensor<2>,
 }
@@ -296,9 +298,23 @@ pub fn update_actor(
     // leaves the online critic's flags alone (see `lodac_nn::init_params`).
     let critic = nets.critic.clone().no_grad();
     let q = critic
-        .forward(batch.obs.clone(), a.reshape([b, 1, a_dim]), tau_hat)
+        .forward(batch.obs.clone(), a.clone().reshape([b, 1, a_dim]), tau_hat)
         .reshape([2, b, n]);
     let (loss, rho) = actor_objective(q, rw, log_prob.clone(), nets.temperature.alpha());
+    let (loss, imitation_mse) = match config.bc_alpha {
+        Some(alpha) => {
+            let real = config.batch_real.min(b);
+            let (loss, mse) = imitation_objective(
+                loss,
+                rho.clone(),
+                a.slice([0..real, 0..a_dim]),
+                batch.actions.clone().slice([0..real, 0..a_dim]),
+                alpha,
+            );
+            (loss, Some(read(mse.detach())))
+        }
+        None => (loss, None),
+    };
     let log_prob = log_prob.detach();
     let actor_loss = read(loss.clone().detach());
     let (actor, norm) = opt.actor.step(nets.actor.clone(), loss);
@@ -308,6 +324,7 @@ pub fn update_actor(
         entropy: -read(log_prob.clone().mean()),
         risk_value: read(rho.detach().mean()),
         grad_norm: grad(&norm),
+        imitation_mse,
         log_prob,
     }
 }

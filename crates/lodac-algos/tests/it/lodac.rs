@@ -8,7 +8,7 @@ use std::path::PathBuf;
 
 use lodac_algos::lodac::{
     Backup, CqlPushUp, FractionKind, Fractions, LodacConfig, LodacLearner, actor_objective,
-    cql_gap, lagrange_loss, quantile_fractions, risk_weights,
+    cql_gap, imitation_objective, lagrange_loss, quantile_fractions, risk_weights,
 };
 use lodac_algos::{LatentAgent, Metric, ReplayBuffer};
 use lodac_core::SeedTree;
@@ -76,12 +76,23 @@ fn train(
     updates: usize,
     seed: u64,
 ) -> Vec<Metric> {
+    train_on(agent, buffer, buffer, updates, seed)
+}
+
+/// [`train`] with the `B_latent` rows from `real` and the `B_synthetic` rows from `synthetic`.
+fn train_on(
+    agent: &mut LodacLearner,
+    real: &ReplayBuffer,
+    synthetic: &ReplayBuffer,
+    updates: usize,
+    seed: u64,
+) -> Vec<Metric> {
     let mut rng = SeedTree::new(seed).child("batches").rng();
     let (nr, ns) = agent.batch_sizes();
     let mut last = Vec::new();
     for _ in 0..updates {
-        let real = buffer.sample(nr, &mut rng);
-        let synthetic = buffer.sample(ns, &mut rng);
+        let real = real.sample(nr, &mut rng);
+        let synthetic = synthetic.sample(ns, &mut rng);
         last = agent.update(&real, &synthetic);
     }
     for (tag, v) in &last {
@@ -185,6 +196,64 @@ fn cvar_actor_picks_the_safe_action_and_the_neutral_actor_the_risky_one() {
                 }
             );
         }
+    }
+}
+
+/// TD3+BC's loss by hand: `objective = -mean(rho)` with `rho = [1, -3]` (so `mean |rho| = 2` and
+/// `lambda = alpha / 2`), one `B_latent` row `a~ = [0.5, -0.5]` against the data's `[0, 0.5]`.
+#[test]
+fn imitation_objective_matches_td3_bc_by_hand_and_its_scale_passes_no_gradient() {
+    let device = default_device();
+    let rho = Tensor::<1>::from_floats([1.0f32, -3.0], &device).require_grad();
+    let actions = Tensor::<2>::from_floats([[0.5f32, -0.5]], &device).require_grad();
+    let data = Tensor::<2>::from_floats([[0.0f32, 0.5]], &device);
+    let objective = rho.clone().mean().neg();
+    let (loss, mse) = imitation_objective(objective, rho.clone(), actions.clone(), data, 2.5);
+    // mse = (0.5^2 + 1^2) / 2 = 0.625; loss = 2.5 / 2 * (-(1 - 3) / 2) + 0.625 = 1.25 + 0.625.
+    assert!((host(mse)[0] - 0.625).abs() < 1e-6);
+    assert!((host(loss.clone())[0] - 1.875).abs() < 1e-6);
+    let grads = loss.backward();
+    // d/d rho_b = -lambda / B = -0.625 each: the detached scale adds nothing (it would add
+    // -objective * alpha sign(rho_b) / (B mean|rho|^2) = +-0.3125 otherwise).
+    let g_rho = host(rho.grad(&grads).expect("rho grad"));
+    assert!(g_rho.iter().all(|g| (g + 0.625).abs() < 1e-6), "{g_rho:?}");
+    // d/d a~ = 2 (a~ - a) / (R |A|) = [0.5, -1].
+    let g_a = host(actions.grad(&grads).expect("action grad"));
+    assert!(
+        (g_a[0] - 0.5).abs() < 1e-6 && (g_a[1] + 1.0).abs() < 1e-6,
+        "{g_a:?}"
+    );
+}
+
+/// In the bandit whose risky action a risk-neutral actor prefers, with `B_latent` rows that all act
+/// -0.5: a strong imitation term (small `bc_alpha`) holds the actor at the data's action, a weak one
+/// (large `bc_alpha`) leaves the choice to the critic, and without the key no imitation metric is
+/// logged.
+#[test]
+fn imitation_term_holds_the_actor_at_the_data_action_in_proportion_to_its_weight() {
+    let synthetic = bandit_buffer();
+    let mut rng = SeedTree::new(3).child("data").rng();
+    let real = one_step_buffer(4096, &mut rng, |_| -0.5, |_, _| 0.2);
+    for (bc_alpha, near_data) in [(Some(0.05), true), (Some(100.0), false), (None, false)] {
+        let config = LodacConfig {
+            risk: RiskMeasure::Neutral,
+            bc_alpha,
+            ..debug_config()
+        };
+        let mut agent = learner(&config, 2);
+        let m = train_on(&mut agent, &real, &synthetic, 800, 2);
+        let actions = agent.mean_action(&states_flat(), 2);
+        eprintln!("bc_alpha {bc_alpha:?}: mean actions {actions:?}");
+        for a in &actions {
+            let ok = if near_data {
+                (a + 0.5).abs() < 0.15
+            } else {
+                *a > 0.2
+            };
+            assert!(ok, "bc_alpha {bc_alpha:?}: mean actions {actions:?}");
+        }
+        let logged = m.iter().any(|(t, _)| *t == "actor_imitation_mse");
+        assert_eq!(logged, bc_alpha.is_some(), "bc_alpha {bc_alpha:?}: {m:?}");
     }
 }
 
@@ -558,6 +627,14 @@ fn invalid_settings_are_rejected_by_name() {
         ..LodacConfig::default()
     };
     assert!(bad.validate().expect_err("alpha 1").contains("lodac.risk"));
+    for bc_alpha in [0.0, -1.0, f64::NAN] {
+        let bad = LodacConfig {
+            bc_alpha: Some(bc_alpha),
+            ..LodacConfig::default()
+        };
+        let err = bad.validate().expect_err("bc_alpha");
+        assert!(err.contains("lodac.bc_alpha"), "{err}");
+    }
     let toml_like = serde_json::json!({"lodac_typo": 1});
     assert!(serde_json::from_value::<LodacConfig>(toml_like).is_err());
 }
@@ -581,4 +658,15 @@ fn config_defaults_round_trip_and_partial_sections_fill_in_defaults() {
     assert_eq!(partial.num_quantiles, 32);
     assert_eq!(d.risk, RiskMeasure::Cvar { alpha: 0.7 });
     assert_eq!((d.batch_real, d.batch_synthetic), (128, 128));
+    // The imitation term came after the first runs: omitted, it is not written, so their stage
+    // addresses (the hash of the written section) stay as they were.
+    let written = serde_json::to_value(&d).expect("serialise");
+    assert!(written.get("bc_alpha").is_none(), "{written}");
+    let with = LodacConfig {
+        bc_alpha: Some(2.5),
+        ..d
+    };
+    let back: LodacConfig =
+        serde_json::from_value(serde_json::to_value(&with).expect("serialise")).expect("parse");
+    assert_eq!(back.bc_alpha, Some(2.5));
 }
