@@ -13,6 +13,11 @@
 #   scripts/walker-budget.sh                                  # LODAC on medium to 40K and 60K updates
 #   ALGO=lodac-neutral UPDATES="40000" scripts/walker-budget.sh
 #   WM_STEPS=10000 scripts/walker-budget.sh                   # the world model's budget instead
+#   DATASET=expert WM_STEPS=10000 SETS="lodac.bc_alpha=2.5" NAME=lodac-bc-2.5 scripts/walker-budget.sh
+#
+# SETS: extra `--set` values for the agent (space-separated key=value), and NAME the run's name in
+# place of ALGO (so that runs with other settings do not share a folder). With WM_STEPS the pipeline's
+# agent need not exist: the lengths are the preset's.
 #
 # With WM_STEPS, the dataset's world model is copied to runs/walker-budget/world-model-<dataset>-seed<N>-
 # <steps> and extended to that many updates (`world-model train --resume` with a larger
@@ -29,16 +34,28 @@ ALGO=${ALGO:-lodac}
 DATASET=${DATASET:-medium}
 SEED=${SEED:-0}
 WM_STEPS=${WM_STEPS:-}
+SETS=${SETS:-}
+NAME=${NAME:-$ALGO}
 record=runs/walker-logs/$DATASET-seed$SEED.json
 [[ -f "$record" ]] || { echo "walker-budget.sh: no $record (run scripts/walker.sh for $DATASET first)" >&2; exit 1; }
 stage_dir() {
-  python3 -c 'import json,sys; print(next(s["dir"] for s in json.load(open(sys.argv[1]))["stages"] if s["stage"] == sys.argv[2]))' "$record" "$1"
+  python3 -c 'import json,sys; print(next((s["dir"] for s in json.load(open(sys.argv[1]))["stages"] if s["stage"] == sys.argv[2]), ""))' "$record" "$1"
 }
+sets=(--set run.seed="$SEED" --set env.task=walker_walk)
+for kv in $SETS; do sets+=(--set "$kv"); done
 wm=$(stage_dir world_model)
-source_run=$(stage_dir "agent:$ALGO")
-[[ -f "$source_run/eval/report.json" ]] || { echo "walker-budget.sh: $source_run is not evaluated yet" >&2; exit 1; }
-steps_per_iteration=$(python3 -c 'import sys,tomllib; print(tomllib.load(open(sys.argv[1], "rb"))["agent"]["actor_critic_steps"])' "$source_run/config.toml")
-base_iterations=$(python3 -c 'import sys,tomllib; print(tomllib.load(open(sys.argv[1], "rb"))["agent"]["iterations"])' "$source_run/config.toml")
+[[ -n "$wm" ]] || { echo "walker-budget.sh: $record has no world model yet" >&2; exit 1; }
+if [[ -n "$WM_STEPS" ]]; then
+  # The agent's lengths, from the preset's resolved configuration.
+  agent_config=$(mktemp)
+  "$LODAC" config show --preset cpu "${sets[@]}" > "$agent_config"
+else
+  source_run=$(stage_dir "agent:$ALGO")
+  [[ -f "$source_run/eval/report.json" ]] || { echo "walker-budget.sh: the pipeline's $ALGO (${source_run:-none}) is not evaluated yet" >&2; exit 1; }
+  agent_config=$source_run/config.toml
+fi
+steps_per_iteration=$(python3 -c 'import sys,tomllib; print(tomllib.load(open(sys.argv[1], "rb"))["agent"]["actor_critic_steps"])' "$agent_config")
+base_iterations=$(python3 -c 'import sys,tomllib; print(tomllib.load(open(sys.argv[1], "rb"))["agent"]["iterations"])' "$agent_config")
 # Copies `$1` to `$2` once, through a temporary name, so a kill never leaves a half copy under `$2`.
 copy_once() {
   [[ -d "$2" ]] && return
@@ -62,10 +79,10 @@ if [[ -n "$WM_STEPS" ]]; then
       2>&1 | tee -a "runs/walker-logs/budget-world-model-$DATASET-seed$SEED.log"
   done
   wm=$extended_wm
-  run=runs/walker-budget/$ALGO-$DATASET-seed$SEED-wm$WM_STEPS
+  run=runs/walker-budget/$NAME-$DATASET-seed$SEED-wm$WM_STEPS
 else
   UPDATES=${UPDATES:-"40000 60000"}
-  run=runs/walker-budget/$ALGO-$DATASET-seed$SEED
+  run=runs/walker-budget/$NAME-$DATASET-seed$SEED
   if [[ ! -d "$run" ]]; then
     copy_once "$source_run" "$run.copy"
     mv "$run.copy/eval" "$run.copy/eval-$((base_iterations * steps_per_iteration))"
@@ -78,8 +95,8 @@ for total in $UPDATES; do
   [[ -f "$run/eval-$total/report.json" ]] && continue
   # The algorithm's `[section]` name: lodac-neutral and lodac share `[lodac]`; only its length changes.
   if [[ -f "$run/config.toml" ]]; then resume=(--resume); else resume=(); fi
-  "$LODAC" agent train --algo "$ALGO" --world-model "$wm" --preset cpu --set run.seed="$SEED" \
-    --set env.task=walker_walk --set agent.iterations=$((total / steps_per_iteration)) \
+  "$LODAC" agent train --algo "$ALGO" --world-model "$wm" --preset cpu "${sets[@]}" \
+    --set agent.iterations=$((total / steps_per_iteration)) \
     --run-dir "$run" "${resume[@]}" 2>&1 | tee -a "$log"
   rm -rf "$run/eval"
   "$LODAC" eval --run "$run" --episodes 100 --seed "$SEED" --no-gif 2>&1 | tee -a "$log"
