@@ -175,10 +175,11 @@ pub struct LodacConfig {
     /// TD3+BC's imitation term (Fujimoto and Gu 2021), **not in the paper**, off when omitted (the
     /// default). With a value `alpha_bc` the actor's loss becomes
     /// `alpha_bc * L / mean_b |rho_b| + mean((a~ - a)^2)`: `L` is the paper's actor loss
-    /// ([`super::actor_objective`]), scaled by TD3+BC's `lambda = alpha / mean|Q|` so that the
+    /// (`lodac::actor_objective`), scaled by TD3+BC's `lambda = alpha / mean|Q|` so that the
     /// trade-off does not depend on the return's size, and the squared difference between the
     /// reparameterised action and the data's is averaged over the `B_latent` rows (the first
-    /// `batch_real`) and the action's entries ([`super::imitation_objective`]). TD3+BC's value: 2.5.
+    /// `batch_real`) and the action's entries (`lodac::imitation_objective`). TD3+BC's value: 2.5;
+    /// a smaller value imitates more (it must be > 0).
     /// Why it exists: on narrow expert data every latent-space agent of this project lies still
     /// (docs/walker.md), as V-D4RL's Offline DreamerV2 does (4.8 on walker_walk expert, where
     /// behaviour cloning from pixels scores 91.5; ANCHORS.md section 1).

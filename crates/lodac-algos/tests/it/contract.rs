@@ -206,6 +206,16 @@ fn every_algorithm_logs_its_updates_in_the_documented_vocabulary() {
     };
     let logged: Vec<(&str, BTreeSet<String>)> = vec![
         ("lodac", logged_names(&mut agent::<Lodac>(&lodac(), 1))),
+        (
+            "lodac with bc_alpha",
+            logged_names(&mut agent::<Lodac>(
+                &LodacConfig {
+                    bc_alpha: Some(2.5),
+                    ..lodac()
+                },
+                1,
+            )),
+        ),
         ("lompo", logged_names(&mut agent::<Lompo>(&lompo(), 1))),
         ("combo", logged_names(&mut agent::<Combo>(&combo(), 1))),
         ("lodac-o", logged_names(&mut agent::<LodacO>(&lodac_o(), 1))),
