@@ -12,11 +12,15 @@
 //! dx = dy                if x > 0,   dy exp(x)    if x <= 0,   NaN for a NaN x
 //! ```
 //!
-//! The backward recomputes `exp(x)` from the input, as burn's `exp` backward does, so values and
-//! gradients are the composed ops' to the bit (`tests/it/elu.rs`), with one exception where the fused
-//! op is right and the composed one is not: for `x > 88.7` (`exp` overflows to infinity) burn's
-//! backward adds `0 * inf = NaN` from the masked branch, the fused one gives `dy`. Implemented on
-//! burn's CPU backend; [`elu`] falls back to burn's ops on any other backend.
+//! The backward recomputes `exp(x)` from the input, as burn's `exp` backward does. `exp` is
+//! [`exp_nonpositive`](crate::exp_kernel::exp_nonpositive), not libm's: a call to libm keeps the loop
+//! scalar, and in LOMPO's `cpu` update on an AVX2 CPU libm's `expf` and the ELU's element loops were 40%
+//! of the time (docs/performance.md, session 21). The loops are compiled for AVX2 and chosen at run
+//! time. So values and gradients equal the composed ops' to within 1 ulp of `exp` (`tests/it/elu.rs`:
+//! both against an `f64` reference), no longer bit for bit, and they are right in one place where the
+//! composed op is not: for `x > 88.7` (`exp` overflows to infinity) burn's backward adds `0 * inf =
+//! NaN` from the masked branch, the fused one gives `dy`. Implemented on burn's CPU backend; [`elu`]
+//! falls back to burn's ops on any other backend.
 
 use burn::backend::autodiff::Autodiff;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
@@ -26,9 +30,11 @@ use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Backend, Dispatch, Flex, TensorMetadata, backend_extension};
 use burn::tensor::{DType, TensorData};
+use multiversion::multiversion;
 use rayon::prelude::*;
 
 use crate::Tensor;
+use crate::exp_kernel::exp_nonpositive;
 use crate::flex_util::{contiguous, values};
 use crate::gemm_conv::applies_on;
 
@@ -36,42 +42,55 @@ use crate::gemm_conv::applies_on;
 const CHUNK: usize = 16 * 1024;
 
 /// `x` for `x > 0`, else `exp(x) - 1`, written as burn's `elu` computes it (`x <= 0` picks the
-/// exponential branch, so a NaN input stays NaN either way).
+/// exponential branch, so a NaN input stays NaN). `exp` is computed on every lane and selected, so
+/// that the loop around it is vectorized.
+#[inline(always)]
 fn elu_value(x: f32) -> f32 {
-    if x <= 0.0 { x.exp() - 1.0 } else { x }
+    let e = exp_nonpositive(x);
+    if x <= 0.0 { e - 1.0 } else { x }
 }
 
 /// `dy` for `x > 0`, else `dy exp(x)`; NaN for a NaN input, as burn's composed backward gives. The
 /// `+ 0.0` is the zero gradient that burn's `mask_where` backward adds from the other branch: it
 /// turns a `-0.0` into `+0.0` exactly as the composed ops do.
+#[inline(always)]
 fn elu_grad(x: f32, dy: f32) -> f32 {
+    let e = exp_nonpositive(x);
+    let negative = dy * e + 0.0;
     if x > 0.0 {
         dy
     } else if x <= 0.0 {
-        dy * x.exp() + 0.0
+        negative
     } else {
         x
     }
 }
 
-/// `f` over `a` (and `b`, element by element) into a new vector, in parallel chunks.
-fn map_elements(a: &[f32], b: Option<&[f32]>, f: impl Fn(f32, f32) -> f32 + Sync) -> Vec<f32> {
-    let mut out = vec![0.0f32; a.len()];
+// The element loops, compiled for AVX2 (and the baseline) and chosen at run time. The arithmetic
+// has no fused multiply-add, so each version gives the same bits.
+#[multiversion(targets("x86_64+avx2", "aarch64+neon"))]
+fn elu_values_into(xs: &[f32], out: &mut [f32]) {
+    for (o, &x) in out.iter_mut().zip(xs) {
+        *o = elu_value(x);
+    }
+}
+
+#[multiversion(targets("x86_64+avx2", "aarch64+neon"))]
+fn elu_grads_into(xs: &[f32], dys: &[f32], out: &mut [f32]) {
+    for ((o, &x), &dy) in out.iter_mut().zip(xs).zip(dys) {
+        *o = elu_grad(x, dy);
+    }
+}
+
+/// ELU of `xs` (with `dys`: its input gradient) into a new vector, in parallel chunks.
+fn map_elements(xs: &[f32], dys: Option<&[f32]>) -> Vec<f32> {
+    let mut out = vec![0.0f32; xs.len()];
     out.par_chunks_mut(CHUNK).enumerate().for_each(|(i, o)| {
         let start = i * CHUNK;
-        let xs = &a[start..start + o.len()];
-        match b {
-            Some(b) => {
-                let ys = &b[start..start + o.len()];
-                for ((o, &x), &y) in o.iter_mut().zip(xs).zip(ys) {
-                    *o = f(x, y);
-                }
-            }
-            None => {
-                for (o, &x) in o.iter_mut().zip(xs) {
-                    *o = f(x, 0.0);
-                }
-            }
+        let x = &xs[start..start + o.len()];
+        match dys {
+            Some(dys) => elu_grads_into(x, &dys[start..start + o.len()], o),
+            None => elu_values_into(x, o),
         }
     });
     out
@@ -92,14 +111,14 @@ impl EluBackend for Flex {
     fn fused_elu(x: FloatTensor<Self>) -> FloatTensor<Self> {
         let shape = x.shape();
         let x = contiguous(x);
-        let y = map_elements(values(&x), None, |x, _| elu_value(x));
+        let y = map_elements(values(&x), None);
         FloatTensor::<Flex>::from_data(TensorData::new(y, shape))
     }
 
     fn fused_elu_backward(x: FloatTensor<Self>, dy: FloatTensor<Self>) -> FloatTensor<Self> {
         let shape = x.shape();
         let (x, dy) = (contiguous(x), contiguous(dy));
-        let dx = map_elements(values(&x), Some(values(&dy)), elu_grad);
+        let dx = map_elements(values(&x), Some(values(&dy)));
         FloatTensor::<Flex>::from_data(TensorData::new(dx, shape))
     }
 }

@@ -62,6 +62,7 @@ pub mod checkpoint;
 pub mod conv;
 pub mod device;
 pub mod elu;
+pub mod exp_kernel;
 mod flex_util;
 pub mod gaussian;
 pub mod gemm_conv;

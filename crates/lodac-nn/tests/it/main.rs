@@ -8,6 +8,7 @@ mod actor;
 mod checkpoint;
 mod common;
 mod elu;
+mod exp_kernel;
 mod gemm_conv;
 mod nn;
 mod twin_norm;
