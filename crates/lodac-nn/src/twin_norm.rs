@@ -18,8 +18,9 @@
 //! Rows are independent, so they run in parallel (rayon); `dgamma` and `dbeta` add fixed blocks of
 //! rows in order, so results do not depend on the number of threads. Values and gradients equal the
 //! composed burn ops within 1e-5 relative (2e-5 for the gradients; `tests/it/twin_norm.rs`), not bit
-//! for bit (other summation order). Implemented on burn's CPU backend; [`twin_norm_act`] falls back
-//! to the composed ops on any other backend.
+//! for bit (other summation order, and the sigmoid's `exp` is
+//! [`exp_nonpositive`](crate::exp_kernel::exp_nonpositive), within 1 ulp of libm's). Implemented on
+//! burn's CPU backend; [`twin_norm_act`] falls back to the composed ops on any other backend.
 
 use burn::backend::autodiff::Autodiff;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
@@ -30,8 +31,10 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{Backend, Dispatch, Flex, TensorMetadata, backend_extension};
 use burn::tensor::DType;
 use burn::tensor::activation::{relu, sigmoid};
+use multiversion::multiversion;
 use rayon::prelude::*;
 
+use crate::exp_kernel::exp_nonpositive;
 use crate::flex_util::{contiguous, flex, values};
 use crate::gemm_conv::applies_on;
 use crate::{Tensor, iqn::TWIN};
@@ -52,13 +55,24 @@ pub enum NormActivation {
     Sigmoid,
 }
 
-/// `1 / (1 + exp(-v))`.
+/// `1 / (1 + exp(-v))`, from `e = exp(-|v|) <= 1` so that the vectorized
+/// [`exp_nonpositive`] serves both signs (`e / (1 + e)` for `v < 0`); NaN stays NaN.
+#[inline(always)]
 fn sigmoid_value(v: f32) -> f32 {
-    1.0 / (1.0 + (-v).exp())
+    let e = exp_nonpositive(-v.abs());
+    let s = 1.0 / (1.0 + e);
+    if v >= 0.0 {
+        s
+    } else if v < 0.0 {
+        e * s
+    } else {
+        v
+    }
 }
 
 impl NormActivation {
     /// The derivative, from the output `y`.
+    #[inline(always)]
     fn slope(self, y: f32) -> f32 {
         match self {
             Self::Relu => {
@@ -82,6 +96,7 @@ impl NormActivation {
 }
 
 /// `sum_j f(x_j)` in eight lanes: a fixed order the compiler can vectorise.
+#[inline(always)]
 fn lane_sum(x: &[f32], f: impl Fn(f32) -> f32) -> f32 {
     let mut lanes = [0.0f32; 8];
     let chunks = x.chunks_exact(8);
@@ -95,6 +110,7 @@ fn lane_sum(x: &[f32], f: impl Fn(f32) -> f32) -> f32 {
 }
 
 /// `sum_j a_j b_j` in eight lanes.
+#[inline(always)]
 fn lane_dot(a: &[f32], b: &[f32]) -> f32 {
     let mut lanes = [0.0f32; 8];
     let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
@@ -113,6 +129,7 @@ fn lane_dot(a: &[f32], b: &[f32]) -> f32 {
 }
 
 /// Mean and `1 / sqrt(var + eps)` of one row (biased variance, two passes).
+#[inline(always)]
 fn row_stats(x: &[f32]) -> (f32, f32) {
     let d = x.len() as f32;
     let mu = lane_sum(x, |v| v) / d;
@@ -133,22 +150,40 @@ pub fn forward_values(
     y.par_chunks_mut(BLOCK * d)
         .zip(x.par_chunks(BLOCK * d))
         .enumerate()
-        .for_each(|(block, (y, x))| {
-            // A block may straddle the two critics: each row's critic comes from its global index.
-            for (i, (y, x)) in y.chunks_mut(d).zip(x.chunks(d)).enumerate() {
-                let k = (block * BLOCK + i) / rows;
-                let (g, b) = (&gamma[k * d..][..d], &beta[k * d..][..d]);
-                let (mu, r) = row_stats(x);
-                for (((y, &x), &g), &b) in y.iter_mut().zip(x).zip(g).zip(b) {
-                    *y = (x - mu) * r * g + b;
-                }
-                match act {
-                    NormActivation::Relu => y.iter_mut().for_each(|v| *v = v.max(0.0)),
-                    NormActivation::Sigmoid => y.iter_mut().for_each(|v| *v = sigmoid_value(*v)),
-                }
-            }
-        });
+        .for_each(|(block, (y, x))| forward_block(y, x, block * BLOCK, rows, gamma, beta, d, act));
     y
+}
+
+// The row loops below are compiled for AVX2 (and the baseline) and chosen at run time. They have no
+// fused multiply-add and fixed summation orders, so each version gives the same bits
+// (docs/performance.md, session 21).
+
+/// [`forward_values`] on the rows of one block, whose first row is row `first` of `[2 * rows, d]`.
+#[multiversion(targets("x86_64+avx2", "aarch64+neon"))]
+#[allow(clippy::too_many_arguments)]
+fn forward_block(
+    y: &mut [f32],
+    x: &[f32],
+    first: usize,
+    rows: usize,
+    gamma: &[f32],
+    beta: &[f32],
+    d: usize,
+    act: NormActivation,
+) {
+    // A block may straddle the two critics: each row's critic comes from its global index.
+    for (i, (y, x)) in y.chunks_mut(d).zip(x.chunks(d)).enumerate() {
+        let k = (first + i) / rows;
+        let (g, b) = (&gamma[k * d..][..d], &beta[k * d..][..d]);
+        let (mu, r) = row_stats(x);
+        for (((y, &x), &g), &b) in y.iter_mut().zip(x).zip(g).zip(b) {
+            *y = (x - mu) * r * g + b;
+        }
+        match act {
+            NormActivation::Relu => y.iter_mut().for_each(|v| *v = v.max(0.0)),
+            NormActivation::Sigmoid => y.iter_mut().for_each(|v| *v = sigmoid_value(*v)),
+        }
+    }
 }
 
 /// Backward on host values: from `x`, `gamma`, the forward's `y` and `dy` (all as in
@@ -171,32 +206,7 @@ pub fn backward_values(
         .zip(dy.par_chunks(BLOCK * d))
         .enumerate()
         .map(|(block, (((dx, x), y), dy))| {
-            let mut dgamma = vec![0.0f32; TWIN * d];
-            let mut dbeta = vec![0.0f32; TWIN * d];
-            let mut g = vec![0.0f32; d];
-            let mut xhat = vec![0.0f32; d];
-            let rows_here = x.len() / d;
-            for i in 0..rows_here {
-                let k = (block * BLOCK + i) / rows;
-                let gam = &gamma[k * d..][..d];
-                let (x, y, dy) = (&x[i * d..][..d], &y[i * d..][..d], &dy[i * d..][..d]);
-                let (mu, r) = row_stats(x);
-                let (dgam, dbet) = (&mut dgamma[k * d..][..d], &mut dbeta[k * d..][..d]);
-                for j in 0..d {
-                    xhat[j] = (x[j] - mu) * r;
-                    let gj = dy[j] * act.slope(y[j]);
-                    dbet[j] += gj;
-                    dgam[j] += gj * xhat[j];
-                    g[j] = gj * gam[j];
-                }
-                let mean_g = lane_sum(&g, |v| v) / d as f32;
-                let mean_gx = lane_dot(&g, &xhat) / d as f32;
-                let dx = &mut dx[i * d..][..d];
-                for j in 0..d {
-                    dx[j] = r * (g[j] - mean_g - xhat[j] * mean_gx);
-                }
-            }
-            (dgamma, dbeta)
+            backward_block(dx, x, y, dy, block * BLOCK, rows, gamma, d, act)
         })
         .collect();
     let mut dgamma = vec![0.0f32; TWIN * d];
@@ -210,6 +220,49 @@ pub fn backward_values(
         }
     }
     (dx, dgamma, dbeta)
+}
+
+/// [`backward_values`] on the rows of one block (first row `first`): writes `dx` and returns the
+/// block's partial `(dgamma, dbeta)`, `[2, d]` each.
+#[multiversion(targets("x86_64+avx2", "aarch64+neon"))]
+#[allow(clippy::too_many_arguments)]
+fn backward_block(
+    dx: &mut [f32],
+    x: &[f32],
+    y: &[f32],
+    dy: &[f32],
+    first: usize,
+    rows: usize,
+    gamma: &[f32],
+    d: usize,
+    act: NormActivation,
+) -> (Vec<f32>, Vec<f32>) {
+    let mut dgamma = vec![0.0f32; TWIN * d];
+    let mut dbeta = vec![0.0f32; TWIN * d];
+    let mut g = vec![0.0f32; d];
+    let mut xhat = vec![0.0f32; d];
+    let rows_here = x.len() / d;
+    for i in 0..rows_here {
+        let k = (first + i) / rows;
+        let gam = &gamma[k * d..][..d];
+        let (x, y, dy) = (&x[i * d..][..d], &y[i * d..][..d], &dy[i * d..][..d]);
+        let (mu, r) = row_stats(x);
+        let (dgam, dbet) = (&mut dgamma[k * d..][..d], &mut dbeta[k * d..][..d]);
+        for j in 0..d {
+            xhat[j] = (x[j] - mu) * r;
+            let gj = dy[j] * act.slope(y[j]);
+            dbet[j] += gj;
+            dgam[j] += gj * xhat[j];
+            g[j] = gj * gam[j];
+        }
+        let mean_g = lane_sum(&g, |v| v) / d as f32;
+        let mean_gx = lane_dot(&g, &xhat) / d as f32;
+        let dx = &mut dx[i * d..][..d];
+        for j in 0..d {
+            dx[j] = r * (g[j] - mean_g - xhat[j] * mean_gx);
+        }
+    }
+    (dgamma, dbeta)
 }
 
 /// The fused twin LayerNorm as a burn backend extension: implemented on burn's CPU backend (`Flex`)
