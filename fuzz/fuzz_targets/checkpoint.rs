@@ -5,8 +5,8 @@
 //! allocate more than the input can hold (run with `-malloc_limit_mb`); a parsed tensor holds
 //! exactly as many values as its shape.
 //!
-//! With the feature `nn` (which builds burn: over 80 minutes under the sanitizer on 2 busy cores)
-//! it also runs what the loaders do with the result: `CheckpointReader::from_bytes`, every tensor
+//! With the feature `nn` (which builds burn: over 80 minutes under the sanitizer on 2 busy cores,
+//! 46 minutes without one, `-s none`, beside other work) it also runs what the loaders do with the result: `CheckpointReader::from_bytes`, every tensor
 //! read back at ranks 1 and 2, a small MLP loaded from prefix `m` with and without its stored
 //! parameter ids, and every byte blob restored as an Adam state.
 #![no_main]
@@ -15,11 +15,27 @@ use libfuzzer_sys::fuzz_target;
 use lodac_core::checkpoint::parse_checkpoint;
 
 #[cfg(feature = "nn")]
+thread_local! {
+    /// Set while `load_optimizer` runs: burn 0.22.1's Adam-state loader panics on some corrupt
+    /// states, and `lodac_nn::Adam::load_state` catches that panic and returns an error (its docs).
+    /// libfuzzer-sys's panic hook aborts at the panic itself, before any `catch_unwind`, so it would
+    /// report that handled panic as a crash; the hook below stays silent for it. A panic that
+    /// escapes `load_optimizer` still reaches the fuzz target's own `catch_unwind` and aborts.
+    static IN_CAUGHT_LOADER: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+#[cfg(feature = "nn")]
 fn load(data: &[u8]) {
     use lodac_nn::{AdamConfig, CheckpointReader, Device, Mlp, MlpConfig, default_device};
     use std::sync::OnceLock;
     static MODULE: OnceLock<(Device, Mlp)> = OnceLock::new();
     let (device, mlp) = MODULE.get_or_init(|| {
+        let abort_hook = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if !IN_CAUGHT_LOADER.with(std::cell::Cell::get) {
+                abort_hook(info);
+            }
+        }));
         let device = default_device();
         let mlp = MlpConfig::new(3, [4], 2).init(&device);
         (device, mlp)
@@ -39,9 +55,12 @@ fn load(data: &[u8]) {
         .load_module_with_ids("m", mlp.clone())
         .map_err(|e| e.to_string());
     for name in r.blob_names() {
-        let _ = r
+        IN_CAUGHT_LOADER.with(|c| c.set(true));
+        let loaded = r
             .load_optimizer(name, AdamConfig::new(1e-3).init())
             .map_err(|e| e.to_string());
+        IN_CAUGHT_LOADER.with(|c| c.set(false));
+        let _ = loaded;
     }
 }
 

@@ -459,3 +459,31 @@ fn no_truncated_or_corrupted_optimizer_state_panics_the_loader() {
         }
     }
 }
+
+/// A crash the `checkpoint` fuzz target found with `--features nn` (session 21, the first run of the
+/// burn loaders): one flipped bit in a checkpoint's Adam state, so that a state tensor has no parameter
+/// id. burn 0.22.1's loader panics there (`module_optimizer.rs:277`); `load_optimizer` must turn that
+/// into an error naming the file and the blob, and the MLP beside it must still load.
+#[test]
+fn the_fuzzers_adam_state_without_a_parameter_id_is_an_error_not_a_panic() {
+    let _rng = rng_lock();
+    let device = default_device();
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/fuzz-checkpoint-adam-state-without-param-id.safetensors");
+    let bytes = std::fs::read(&path).expect("the fixture");
+    let r = CheckpointReader::from_bytes("fuzz.safetensors".into(), &bytes).expect("a valid file");
+    let mlp = MlpConfig::new(3, [4], 2).init(&device);
+    r.load_module_with_ids("m", mlp).expect("the module loads");
+    let loaded = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        r.load_optimizer("optim.m", lodac_nn::AdamConfig::new(1e-3).init())
+            .map(|_| ())
+    }))
+    .expect("load_optimizer must not panic");
+    let err = loaded
+        .expect_err("a state tensor without a parameter id")
+        .to_string();
+    assert!(
+        err.contains("fuzz.safetensors") && err.contains("optim.m") && err.contains("parameter id"),
+        "{err}"
+    );
+}
