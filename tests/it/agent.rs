@@ -233,9 +233,11 @@ fn a_resume_may_change_the_learning_rates_and_a_diverged_agent_continues_from_it
         // A NaN at update 45 stops the run, naming the metric and the checkpoint of update 40 ...
         let err = stopped_at(&run_with(&run, &resume(6, "1"), Some(45)), 45);
         assert!(
-            err.contains("the last good checkpoint is") && err.contains("agent.safetensors"),
+            err.contains("the last good checkpoint is")
+                && err.contains("agent.safetensors (update 40;"),
             "{err}"
         );
+
         // ... from which a resume with sane rates trains on to the end.
         let out = ok(run_with(&run, &resume(6, "0.0003"), None));
         assert!(
@@ -243,6 +245,14 @@ fn a_resume_may_change_the_learning_rates_and_a_diverged_agent_continues_from_it
             "{algo}: {}",
             stdout(&out)
         );
+        // A NaN at the first update after a checkpoint (71, after update 70's) names the one
+        // before (60): update 70's stays pending until an update from its weights is finite, since
+        // a divergence shows one update after the weights went bad; it is never promoted or resumed
+        // from.
+        let err = stopped_at(&run_with(&run, &resume(8, "0.0003"), Some(71)), 71);
+        assert!(err.contains("agent.safetensors (update 60;"), "{err}");
+        let checkpoints = tmp.path().join(algo).join("checkpoints");
+        assert!(checkpoints.join("agent.pending.safetensors").is_file());
         let done = "agent.iterations=6";
         // Other keys still may not change on resume.
         let out = train(&["--resume", "--set", done, "--set", "run.seed=9"]);

@@ -173,6 +173,20 @@ pub fn train_offline(
     let ck_dir = run.dir.join("checkpoints");
     std::fs::create_dir_all(&ck_dir).with_context(|| format!("creating {}", ck_dir.display()))?;
     let ck_path = agent_checkpoint(&run.dir);
+    // As the world model's: a checkpoint is first written as pending and becomes the checkpoint only
+    // when the next update's metrics are finite, so that a divergence (which the metrics show one
+    // update after the weights went bad) never names, or resumes from, the weights that diverged. A
+    // pending file left by a killed run was never checked: drop it (its B_synthetic file goes at the
+    // next promotion).
+    let pending = ck_path.with_file_name(PENDING_CHECKPOINT);
+    match std::fs::remove_file(&pending) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+            return Err(anyhow::Error::from(e).context(format!("removing {}", pending.display())));
+        }
+        _ => {}
+    }
+    // The pending checkpoint's B_synthetic file and update, once written.
+    let mut pending_synthetic: Option<(String, u64)> = None;
     let b_latent = latent(run, seeds, device, sink)?;
     if b_latent.is_empty() {
         bail!("B_latent is empty: the dataset has no transitions");
@@ -236,6 +250,8 @@ pub fn train_offline(
     };
     // Random-action rollouts do not update the agent: a new run starts at 0.
     let resumed_from = agent.updates();
+    // The update of the checkpoint a divergence would name (the one resumed from, if any).
+    let mut good_update = resumed_from;
     if resumed_from > 0 {
         sink.resumed_at(resumed_from);
     }
@@ -257,9 +273,9 @@ pub fn train_offline(
             if let Some((tag, value)) = metrics.iter().find(|(_, v)| !v.is_finite()) {
                 if ck_path.is_file() {
                     bail!(
-                        "update {updates}: {tag} = {value}; the last good checkpoint is {} \
-                         (`--resume` continues from it, also with lower learning rates, e.g. \
-                         `--resume --set <algorithm section>.critic_lr=...`)",
+                        "update {updates}: {tag} = {value}; the last good checkpoint is {} (update \
+                         {good_update}; `--resume` continues from it, also with lower learning \
+                         rates, e.g. `--resume --set <algorithm section>.critic_lr=...`)",
                         ck_path.display()
                     );
                 }
@@ -267,6 +283,10 @@ pub fn train_offline(
                     "update {updates}: {tag} = {value}; no agent checkpoint has been written yet, so \
                      start again with other settings (`--force`)"
                 );
+            }
+            if let Some((name, update)) = pending_synthetic.take() {
+                promote(&ck_dir, &pending, &ck_path, &name)?;
+                good_update = update;
             }
             if updates.is_multiple_of(cfg.log_every) {
                 for (tag, value) in &metrics {
@@ -331,7 +351,14 @@ pub fn train_offline(
         }
         if iteration.is_multiple_of(cfg.checkpoint_every) || last {
             sink.flush()?;
-            save(&ck_dir, &ck_path, agent, &synthetic, iteration)?;
+            if last {
+                // The last update's weights are the run's result: no next update checks them.
+                let name = save(&ck_dir, &ck_path, agent, &synthetic, iteration)?;
+                remove_other_synthetic_files(&ck_dir, &name);
+            } else {
+                let name = save(&ck_dir, &pending, agent, &synthetic, iteration)?;
+                pending_synthetic = Some((name, agent.updates()));
+            }
         }
     }
     Ok(OfflineSummary {
@@ -345,15 +372,19 @@ pub fn train_offline(
     })
 }
 
-/// Write `B_synthetic`, then the checkpoint that names it, then delete older buffer files, so a crash at
-/// any point leaves a consistent pair.
+/// The file name of a checkpoint that the next update has not checked yet, beside `agent.safetensors`.
+const PENDING_CHECKPOINT: &str = "agent.pending.safetensors";
+
+/// Write `B_synthetic` as a new file, then the checkpoint `ck_path` that names it; returns the buffer
+/// file's name. Older buffer files stay (the promoted checkpoint may still name one), so a crash at any
+/// point leaves a consistent pair.
 fn save(
     ck_dir: &Path,
     ck_path: &Path,
     agent: &dyn LatentAgent,
     synthetic: &ReplayBuffer,
     iteration: u64,
-) -> anyhow::Result<()> {
+) -> anyhow::Result<String> {
     let name = format!("synthetic-{iteration:06}.f32");
     let file = ck_dir.join(&name);
     synthetic
@@ -373,11 +404,32 @@ fn save(
     w.add_bytes("state", serde_json::to_vec(&state)?);
     w.save(ck_path)
         .with_context(|| format!("writing {}", ck_path.display()))?;
-    for entry in std::fs::read_dir(ck_dir)?.flatten() {
+    Ok(name)
+}
+
+/// The pending checkpoint (whose `B_synthetic` file is `synthetic_name`) becomes the checkpoint: one
+/// rename, then the buffer files no checkpoint names are deleted.
+fn promote(
+    ck_dir: &Path,
+    pending: &Path,
+    ck_path: &Path,
+    synthetic_name: &str,
+) -> anyhow::Result<()> {
+    std::fs::rename(pending, ck_path)
+        .with_context(|| format!("promoting {} to {}", pending.display(), ck_path.display()))?;
+    remove_other_synthetic_files(ck_dir, synthetic_name);
+    Ok(())
+}
+
+/// Delete every `synthetic-*.f32` in `ck_dir` but `keep` (best effort: a leftover is only disk).
+fn remove_other_synthetic_files(ck_dir: &Path, keep: &str) {
+    let Ok(entries) = std::fs::read_dir(ck_dir) else {
+        return;
+    };
+    for entry in entries.flatten() {
         let n = entry.file_name().to_string_lossy().into_owned();
-        if n.starts_with("synthetic-") && n.ends_with(".f32") && n != name {
+        if n.starts_with("synthetic-") && n.ends_with(".f32") && n != keep {
             std::fs::remove_file(entry.path()).ok();
         }
     }
-    Ok(())
 }
