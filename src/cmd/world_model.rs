@@ -305,12 +305,8 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
     // after the weights went bad) then never names, or resumes from, the weights that diverged. A
     // pending file left by a killed run was never checked: drop it.
     let pending = checkpoint.with_file_name("world_model.pending.safetensors");
-    match std::fs::remove_file(&pending) {
-        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
-            return Err(anyhow::Error::from(e).context(format!("removing {}", pending.display())));
-        }
-        _ => {}
-    }
+    lodac_core::fs::remove_if_present(&pending)
+        .with_context(|| format!("removing {}", pending.display()))?;
     // Interrupted before its first checkpoint, a resumed run starts over, and so do its logs.
     let checkpoint_step = if run_dir.resumed() && checkpoint.is_file() {
         learner

@@ -179,12 +179,8 @@ pub fn train_offline(
     // pending file left by a killed run was never checked: drop it (its B_synthetic file goes at the
     // next promotion).
     let pending = ck_path.with_file_name(PENDING_CHECKPOINT);
-    match std::fs::remove_file(&pending) {
-        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
-            return Err(anyhow::Error::from(e).context(format!("removing {}", pending.display())));
-        }
-        _ => {}
-    }
+    lodac_core::fs::remove_if_present(&pending)
+        .with_context(|| format!("removing {}", pending.display()))?;
     // The pending checkpoint's B_synthetic file and update, once written.
     let mut pending_synthetic: Option<(String, u64)> = None;
     let b_latent = latent(run, seeds, device, sink)?;
