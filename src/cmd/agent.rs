@@ -42,6 +42,12 @@ pub struct TrainArgs {
     /// The dataset (default: the one the world model was trained on).
     #[arg(long, value_name = "DIR")]
     pub dataset: Option<PathBuf>,
+    /// Resume from the checkpoint of this update, one of the older ones kept in
+    /// `checkpoints/history/` (implies `--resume`): for a run that went bad before its last good
+    /// checkpoint, such as a CQL multiplier or temperature that ran off over hundreds of updates.
+    /// The later checkpoints are dropped.
+    #[arg(long, value_name = "UPDATE", conflicts_with = "force")]
+    pub resume_from: Option<u64>,
     /// Run directory options (default name `agent-{algo}-{dataset}-seed{seed}`).
     #[command(flatten)]
     pub run: RunArgs,
@@ -177,8 +183,16 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<PathBuf> {
     );
     resumable.dedup();
     let resumable: Vec<&str> = resumable.iter().map(String::as_str).collect();
+    let mut run_args = args.run.clone();
+    run_args.resume |= args.resume_from.is_some();
     let run_dir =
-        crate::cmd::open_run_dir(&dir, args.run.reuse(), &resolved.to_toml(), &resumable)?;
+        crate::cmd::open_run_dir(&dir, run_args.reuse(), &resolved.to_toml(), &resumable)?;
+    if let Some(update) = args.resume_from {
+        crate::cmd::go_back_to_checkpoint(
+            &lodac_algos::offline::agent_checkpoint(run_dir.path()),
+            update,
+        )?;
+    }
     let inputs = AgentInputs {
         algo: args.algo,
         world_model: std::fs::canonicalize(&args.world_model)?,

@@ -14,6 +14,7 @@ pub mod world_model;
 
 use std::path::Path;
 
+use lodac_core::checkpoint_history::History;
 use lodac_log::run_dir::Reuse;
 use lodac_log::run_dir::RunDir;
 
@@ -41,6 +42,57 @@ pub fn open_run_dir(
         &extendable,
         crate::config::RENAMED_KEYS,
     )
+}
+
+/// `--resume-from STEP`: make the checkpoint of `step` kept in `checkpoints/history/` (with the
+/// files it names) the run's current `checkpoint`, so that the resume continues from it; the entries
+/// from `step` on are dropped, since they belong to the run being abandoned. Nothing changes when the
+/// current checkpoint is of `step` already. An unknown step is an error that lists the steps there are.
+pub fn go_back_to_checkpoint(checkpoint: &Path, step: u64) -> anyhow::Result<()> {
+    use anyhow::Context;
+    let current = if checkpoint.is_file() {
+        Some(lodac_nn::CheckpointReader::open(checkpoint)?.meta().step)
+    } else {
+        None
+    };
+    if current == Some(step) {
+        return Ok(());
+    }
+    let dir = checkpoint
+        .parent()
+        .context("a checkpoint path has a folder")?;
+    let history = History::new(dir);
+    let steps = history
+        .steps()
+        .with_context(|| format!("reading {}", history.dir().display()))?;
+    if !steps.contains(&step) {
+        let mut known: Vec<String> = steps.iter().map(u64::to_string).collect();
+        if let Some(c) = current {
+            known.push(format!("{c} (the current one)"));
+        }
+        anyhow::bail!(
+            "--resume-from {step}: no checkpoint of step {step} in {} or {}; there {}",
+            history.dir().display(),
+            checkpoint.display(),
+            if known.is_empty() {
+                "is none yet".to_string()
+            } else {
+                format!("are steps {}", known.join(", "))
+            }
+        );
+    }
+    let name = checkpoint
+        .file_name()
+        .and_then(|n| n.to_str())
+        .context("a checkpoint file name is UTF-8")?;
+    history
+        .restore(step, dir, name)
+        .with_context(|| format!("restoring the checkpoint of step {step}"))?;
+    tracing::info!(
+        "went back to the checkpoint of step {step} ({}); the later ones are dropped",
+        checkpoint.display()
+    );
+    Ok(())
 }
 
 /// Where a training loop reports: its scalars to the run's metrics files, its steps to the progress

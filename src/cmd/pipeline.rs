@@ -667,6 +667,7 @@ impl Plan {
             crate::cmd::world_model::train(crate::cmd::world_model::TrainArgs {
                 dataset: self.dataset.dir.clone(),
                 stop_after: None,
+                resume_from: None,
                 run: run_args(&wm.dir),
                 config: with_task(&self.user_layers, &self.task),
             })
@@ -682,6 +683,7 @@ impl Plan {
                 algo: *algo,
                 world_model: self.world_model.dir.clone(),
                 dataset: Some(self.dataset.dir.clone()),
+                resume_from: None,
                 run: run_args(&agent.dir),
                 config: with_task(&self.user_layers, &self.task),
             })?;

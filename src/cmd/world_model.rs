@@ -10,6 +10,7 @@ use anyhow::Context;
 use clap::{Args, Subcommand};
 use lodac_algos::world_model::{WmBatch, WmMetrics, WorldModelLearner, num_params, open_loop};
 use lodac_core::SeedTree;
+use lodac_core::checkpoint_history::History;
 use lodac_log::{Metrics, Progress};
 
 use crate::cli::{ConfigArgs, RunArgs};
@@ -64,6 +65,12 @@ pub struct TrainArgs {
     /// time-sliced jobs).
     #[arg(long, value_name = "N")]
     pub stop_after: Option<u64>,
+    /// Resume from the checkpoint of this step, one of the older ones kept in
+    /// `checkpoints/history/` (implies `--resume`): for a run that went bad before its last good
+    /// checkpoint, such as one resumed at a learning rate that wrecked the weights. The later
+    /// checkpoints are dropped.
+    #[arg(long, value_name = "STEP", conflicts_with = "force")]
+    pub resume_from: Option<u64>,
     /// Run directory options.
     #[command(flatten)]
     pub run: RunArgs,
@@ -275,9 +282,11 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
     // `world_model.steps` may grow on --resume: the loop continues from the checkpoint, and every
     // update draws its batch from its own stream (`step.index(n)`), so the extended run equals one
     // configured with the longer length from the start.
+    let mut run_args = args.run.clone();
+    run_args.resume |= args.resume_from.is_some();
     let run_dir = crate::cmd::open_run_dir(
         &dir,
-        args.run.reuse(),
+        run_args.reuse(),
         &resolved.to_toml(),
         // The learning rate may change too, to continue a run that diverged from its last good
         // checkpoint.
@@ -307,6 +316,12 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
     let pending = checkpoint.with_file_name("world_model.pending.safetensors");
     lodac_core::fs::remove_if_present(&pending)
         .with_context(|| format!("removing {}", pending.display()))?;
+    if let Some(step) = args.resume_from {
+        crate::cmd::go_back_to_checkpoint(&checkpoint, step)?;
+    }
+    // The checkpoints before the current one (`--resume-from`), and the steps of the current and
+    // the pending one.
+    let history = History::new(checkpoint.parent().context("checkpoint folder")?);
     // Interrupted before its first checkpoint, a resumed run starts over, and so do its logs.
     let checkpoint_step = if run_dir.resumed() && checkpoint.is_file() {
         learner
@@ -316,6 +331,8 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
     } else {
         None
     };
+    let mut current_step = checkpoint_step;
+    let mut pending_step = None;
     let mut metrics = Metrics::for_run(run_dir.path(), run_dir.resumed(), checkpoint_step)?;
     tracing::info!(
         "world model: {} parameters; dataset {} episodes, {} transitions; {} updates of {} x {}",
@@ -343,8 +360,9 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
             if checkpoint.is_file() {
                 anyhow::anyhow!(
                     "{e}; the last good checkpoint (its weights gave a finite loss) is {} \
-                     (`--resume` continues from it, e.g. with a lower `world_model.lr`)",
-                    checkpoint.display()
+                     (`--resume` continues from it, e.g. with a lower `world_model.lr`){}",
+                    checkpoint.display(),
+                    history.describe().map_or(String::new(), |h| format!("; {h}"))
                 )
             } else {
                 anyhow::anyhow!(
@@ -354,9 +372,11 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
                 )
             }
         })?;
-        if pending.is_file() {
+        if let Some(promoted) = pending_step.take() {
+            archive(&history, &checkpoint, current_step)?;
             std::fs::rename(&pending, &checkpoint)
                 .with_context(|| format!("promoting {}", pending.display()))?;
+            current_step = Some(promoted);
         }
         let step = learner.step;
         let rate = (step - first_step) as f64 / started.elapsed().as_secs_f64().max(1e-9);
@@ -379,7 +399,14 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
             metrics.flush()?;
             // The last update's weights are the run's result: no next update checks them.
             let last = step == wm.steps || stopping;
-            learner.save(if last { &checkpoint } else { &pending })?;
+            if last {
+                archive(&history, &checkpoint, current_step)?;
+                learner.save(&checkpoint)?;
+                current_step = Some(step);
+            } else {
+                learner.save(&pending)?;
+                pending_step = Some(step);
+            }
             run_dir.write_seeds(&seeds)?;
         }
         if stopping {
@@ -395,6 +422,17 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
         started.elapsed().as_secs_f64(),
         checkpoint.display()
     );
+    Ok(())
+}
+
+/// Keep the current checkpoint (of `step`, if there is one) in the history before a newer one
+/// replaces it.
+fn archive(history: &History, checkpoint: &Path, step: Option<u64>) -> anyhow::Result<()> {
+    if let Some(step) = step.filter(|_| checkpoint.is_file()) {
+        history
+            .archive(step, &[checkpoint])
+            .with_context(|| format!("keeping the checkpoint of step {step} in the history"))?;
+    }
     Ok(())
 }
 

@@ -253,6 +253,42 @@ fn a_resume_may_change_the_learning_rates_and_a_diverged_agent_continues_from_it
         assert!(err.contains("agent.safetensors (update 60;"), "{err}");
         let checkpoints = tmp.path().join(algo).join("checkpoints");
         assert!(checkpoints.join("agent.pending.safetensors").is_file());
+        // The two checkpoints before the current one (60) are kept, and the error lists them, for a
+        // run that went bad over more than one checkpoint (docs/reliability.md): `--resume-from 40`
+        // goes back to the older one and trains updates 41-60 again, to the same metrics.
+        assert!(
+            err.contains("older checkpoints") && err.contains("steps 40, 50"),
+            "{err}"
+        );
+        let before = common::logged_up_to(&tmp.path().join(algo), 60);
+        let back = [
+            resume(6, "0.0003"),
+            vec!["--resume-from".into(), "40".into()],
+        ]
+        .concat();
+        let out = ok(run_with(&run, &back, None));
+        assert!(
+            stdout(&out).contains("60 updates (20 this run)"),
+            "{algo}: {}",
+            stdout(&out)
+        );
+        assert_eq!(
+            common::logged_up_to(&tmp.path().join(algo), 60),
+            before,
+            "{algo}: going back to update 40 changed what updates 41-60 log"
+        );
+        assert!(checkpoints.join("history/40").is_dir() && checkpoints.join("history/50").is_dir());
+        // An update with no kept checkpoint is an error that lists those there are.
+        let out = train(&["--resume-from", "30", "--set", "agent.iterations=6"]);
+        assert!(
+            !out.status.success(),
+            "{algo}: an unknown checkpoint was accepted"
+        );
+        assert!(
+            stderr(&out).contains("there are steps 40, 50, 60 (the current one)"),
+            "{}",
+            stderr(&out)
+        );
         let done = "agent.iterations=6";
         // Other keys still may not change on resume.
         let out = train(&["--resume", "--set", done, "--set", "run.seed=9"]);

@@ -301,6 +301,10 @@ fn divergence_names_the_last_good_checkpoint_or_says_there_is_none() {
     assert!(!out.status.success(), "lr 1 did not diverge");
     let err = stderr(&out);
     assert!(err.contains("the last good checkpoint"), "{err}");
+    assert!(
+        err.contains("older checkpoints") && err.contains("--resume-from"),
+        "{err}"
+    );
     let step: u64 = err
         .split("non-finite loss at step ")
         .nth(1)
@@ -337,6 +341,17 @@ fn divergence_names_the_last_good_checkpoint_or_says_there_is_none() {
         "{}",
         stdout(&out)
     );
+    // The checkpoint of step 10, from before the rate of 1, is kept in the history while the
+    // divergence shows by step 14 (step 13 on the AVX2 and AVX-512 EPYCs of docs/reliability.md):
+    // going back to it, a longer resume at the preset's rate trains on finite.
+    if step <= 14 {
+        ok(train(
+            &run,
+            &["--resume-from", "10", "--set", "world_model.steps=30"],
+        ));
+    } else {
+        assert!(!run.join("checkpoints/history/10").exists());
+    }
 
     // A NaN from a healthy state (one reward of step 15 set to NaN by the fault-injection hook, as a
     // corrupted input would): the run stops, names the checkpoint of step 13 (step 14's stays
@@ -354,4 +369,52 @@ fn divergence_names_the_last_good_checkpoint_or_says_there_is_none() {
     assert!(err.contains("the last good checkpoint"), "{err}");
     let out = ok(train(&run, &["--resume", "--set", "world_model.steps=20"]));
     assert!(stdout(&out).contains("20 updates"), "{}", stdout(&out));
+}
+
+#[test]
+fn a_world_model_goes_back_to_an_older_checkpoint_and_trains_the_same_updates_again() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let data = tmp.path().join("data");
+    make_random_dataset(&data, 200, 2);
+    let run = tmp.path().join("run");
+    let train = |extra: &[&str]| {
+        let mut args =
+            debug_world_model_args(data.to_str().expect("utf8"), run.to_str().expect("utf8"))
+                .to_vec();
+        args.extend(["--set", "world_model.checkpoint_every=1"]);
+        args.extend(extra);
+        lodac(&args)
+    };
+    ok(train(&["--set", "world_model.steps=6"]));
+    // The two checkpoints before the current one (step 6).
+    let history = run.join("checkpoints/history");
+    for step in ["4", "5"] {
+        assert!(history.join(step).join("world_model.safetensors").is_file());
+    }
+    assert!(!history.join("3").exists());
+    let before = common::logged_up_to(&run, 6);
+    let out = ok(train(&[
+        "--resume-from",
+        "4",
+        "--set",
+        "world_model.steps=6",
+    ]));
+    assert!(
+        stdout(&out).contains("6 updates (2 this run)"),
+        "{}",
+        stdout(&out)
+    );
+    assert_eq!(
+        common::logged_up_to(&run, 6),
+        before,
+        "going back to step 4 changed what steps 5 and 6 log"
+    );
+    assert!(history.join("4").is_dir() && history.join("5").is_dir());
+    let out = train(&["--resume-from", "2", "--set", "world_model.steps=6"]);
+    assert!(!out.status.success(), "an unknown checkpoint was accepted");
+    assert!(
+        stderr(&out).contains("there are steps 4, 5, 6 (the current one)"),
+        "{}",
+        stderr(&out)
+    );
 }

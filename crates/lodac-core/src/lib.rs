@@ -2,6 +2,7 @@
 //! statistics, the layered configuration machinery, atomic file writes, and the `Env` trait.
 
 pub mod checkpoint;
+pub mod checkpoint_history;
 pub mod config;
 pub mod env;
 pub mod fs;

@@ -135,3 +135,20 @@ pub fn store_config_with_old_key_names(run: &std::path::Path) {
     assert_ne!(old, new, "the run stored the new names");
     std::fs::write(&path, old).expect("write config.toml");
 }
+
+/// Every metric a run logged at updates up to `last` (`metrics.jsonl`: update, tag and value, without
+/// the wall time and the throughput tags), in order.
+pub fn logged_up_to(run: &std::path::Path, last: u64) -> Vec<(u64, String, String)> {
+    let text = std::fs::read_to_string(run.join("metrics.jsonl")).expect("metrics.jsonl");
+    text.lines()
+        .map(|line| serde_json::from_str::<serde_json::Value>(line).expect("a JSON line"))
+        .map(|v| {
+            (
+                v["step"].as_u64().expect("step"),
+                v["tag"].as_str().expect("tag").to_string(),
+                v["value"].to_string(),
+            )
+        })
+        .filter(|(step, tag, _)| *step <= last && !tag.ends_with("_per_sec"))
+        .collect()
+}

@@ -24,6 +24,7 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use lodac_core::SeedTree;
+use lodac_core::checkpoint_history::History;
 use lodac_data::Dataset;
 use lodac_envs::{EnvConfig, episode_seeds};
 use lodac_nn::{CheckpointReader, CheckpointWriter, Device, WorldModel};
@@ -183,6 +184,10 @@ pub fn train_offline(
         .with_context(|| format!("removing {}", pending.display()))?;
     // The pending checkpoint's B_synthetic file and update, once written.
     let mut pending_synthetic: Option<(String, u64)> = None;
+    // The checkpoints before the current one (`--resume-from`), and the current one's B_synthetic
+    // file and update.
+    let history = History::new(&ck_dir);
+    let mut current: Option<(String, u64)> = None;
     let b_latent = latent(run, seeds, device, sink)?;
     if b_latent.is_empty() {
         bail!("B_latent is empty: the dataset has no transitions");
@@ -224,6 +229,7 @@ pub fn train_offline(
             state.synthetic_pos,
         )
         .with_context(|| format!("loading B_synthetic from {}", file.display()))?;
+        current = Some((state.synthetic_file.clone(), agent.updates()));
         (state.iteration, synthetic)
     } else {
         // Alg. 1 lines 8-16: random-action rollouts until `initial_synthetic` transitions exist.
@@ -271,8 +277,11 @@ pub fn train_offline(
                     bail!(
                         "update {updates}: {tag} = {value}; the last good checkpoint is {} (update \
                          {good_update}; `--resume` continues from it, also with lower learning \
-                         rates, e.g. `--resume --set <algorithm section>.critic_lr=...`)",
-                        ck_path.display()
+                         rates, e.g. `--resume --set <algorithm section>.critic_lr=...`){}",
+                        ck_path.display(),
+                        history
+                            .describe()
+                            .map_or(String::new(), |h| format!("; {h}"))
                     );
                 }
                 bail!(
@@ -281,7 +290,9 @@ pub fn train_offline(
                 );
             }
             if let Some((name, update)) = pending_synthetic.take() {
+                archive(&history, &ck_dir, &ck_path, current.as_ref())?;
                 promote(&ck_dir, &pending, &ck_path, &name)?;
+                current = Some((name, update));
                 good_update = update;
             }
             if updates.is_multiple_of(cfg.log_every) {
@@ -349,8 +360,10 @@ pub fn train_offline(
             sink.flush()?;
             if last {
                 // The last update's weights are the run's result: no next update checks them.
+                archive(&history, &ck_dir, &ck_path, current.as_ref())?;
                 let name = save(&ck_dir, &ck_path, agent, &synthetic, iteration)?;
                 remove_other_synthetic_files(&ck_dir, &name);
+                current = Some((name, agent.updates()));
             } else {
                 let name = save(&ck_dir, &pending, agent, &synthetic, iteration)?;
                 pending_synthetic = Some((name, agent.updates()));
@@ -401,6 +414,23 @@ fn save(
     w.save(ck_path)
         .with_context(|| format!("writing {}", ck_path.display()))?;
     Ok(name)
+}
+
+/// Keep the current checkpoint (whose `B_synthetic` file and update are `current`, if there is one)
+/// and its buffer file in the history before a newer checkpoint replaces it.
+fn archive(
+    history: &History,
+    ck_dir: &Path,
+    ck_path: &Path,
+    current: Option<&(String, u64)>,
+) -> anyhow::Result<()> {
+    if let Some((synthetic, update)) = current.filter(|_| ck_path.is_file()) {
+        let buffer = ck_dir.join(synthetic);
+        history
+            .archive(*update, &[ck_path, &buffer])
+            .with_context(|| format!("keeping the checkpoint of update {update} in the history"))?;
+    }
+    Ok(())
 }
 
 /// The pending checkpoint (whose `B_synthetic` file is `synthetic_name`) becomes the checkpoint: one
