@@ -332,6 +332,13 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
         None
     };
     let mut current_step = checkpoint_step;
+    if let Some(step) = checkpoint_step
+        && crate::cmd::agent::changes_a_learning_rate(run_dir.changed_keys())
+    {
+        history
+            .pin(step, &[&checkpoint])
+            .with_context(|| format!("pinning {} in the history", checkpoint.display()))?;
+    }
     let mut pending_step = None;
     let mut metrics = Metrics::for_run(run_dir.path(), run_dir.resumed(), checkpoint_step)?;
     tracing::info!(
@@ -359,9 +366,10 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
         let m = learner.train_step(&batch, &mut rng).map_err(|e| {
             if checkpoint.is_file() {
                 anyhow::anyhow!(
-                    "{e}; the last good checkpoint (its weights gave a finite loss) is {} \
-                     (`--resume` continues from it, e.g. with a lower `world_model.lr`){}",
+                    "{e}; the last good checkpoint (its weights gave a sane loss) is {} (step \
+                     {}; `--resume` continues from it, e.g. with a lower `world_model.lr`){}",
                     checkpoint.display(),
+                    current_step.map_or("?".to_string(), |s| s.to_string()),
                     history.describe().map_or(String::new(), |h| format!("; {h}"))
                 )
             } else {

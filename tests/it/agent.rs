@@ -216,9 +216,11 @@ fn a_resume_may_change_the_learning_rates_and_a_diverged_agent_continues_from_it
         if algo == "lompo" {
             common::store_config_with_old_key_names(&tmp.path().join(algo));
         }
-        // Every rate to 1 on resume: trains on from the debug preset's 2 iterations x 10 updates,
+        // Every rate to 0.01 on resume (33 times the presets'; rates of 1 drive LODAC's metrics past
+        // the divergence bound within tens of updates on some CPUs and not others, docs/reliability.md):
+        // trains on from the debug preset's 2 iterations x 10 updates,
         // and the new rates are stored.
-        let out = ok(run_with(&run, &resume(4, "1"), None));
+        let out = ok(run_with(&run, &resume(4, "0.01"), None));
         assert!(
             stdout(&out).contains("40 updates (20 this run)"),
             "{algo}: {}",
@@ -227,11 +229,11 @@ fn a_resume_may_change_the_learning_rates_and_a_diverged_agent_continues_from_it
         let config = std::fs::read_to_string(tmp.path().join(algo).join("config.toml"))
             .expect("config.toml");
         assert!(
-            config.contains("critic_lr = 1.0"),
+            config.contains("critic_lr = 0.01"),
             "{algo}: the new rate is stored"
         );
         // A NaN at update 45 stops the run, naming the metric and the checkpoint of update 40 ...
-        let err = stopped_at(&run_with(&run, &resume(6, "1"), Some(45)), 45);
+        let err = stopped_at(&run_with(&run, &resume(6, "0.01"), Some(45)), 45);
         assert!(
             err.contains("the last good checkpoint is")
                 && err.contains("agent.safetensors (update 40;"),
@@ -253,11 +255,15 @@ fn a_resume_may_change_the_learning_rates_and_a_diverged_agent_continues_from_it
         assert!(err.contains("agent.safetensors (update 60;"), "{err}");
         let checkpoints = tmp.path().join(algo).join("checkpoints");
         assert!(checkpoints.join("agent.pending.safetensors").is_file());
-        // The two checkpoints before the current one (60) are kept, and the error lists them, for a
-        // run that went bad over more than one checkpoint (docs/reliability.md): `--resume-from 40`
-        // goes back to the older one and trains updates 41-60 again, to the same metrics.
+        // The two checkpoints before the current one (60) are kept, and the one the last resume
+        // with new learning rates started from (40, pinned), and the error lists them, for a run
+        // that went bad over more than one checkpoint (docs/reliability.md): `--resume-from 40` goes
+        // back to it and trains updates 41-60 again, to the same metrics.
         assert!(
-            err.contains("older checkpoints") && err.contains("steps 40, 50"),
+            err.contains("older checkpoints in ",)
+                && err.contains(
+                    "steps 30, 40 (where the last resume with new learning rates started), 50"
+                ),
             "{err}"
         );
         let before = common::logged_up_to(&tmp.path().join(algo), 60);

@@ -306,22 +306,27 @@ fn divergence_names_the_last_good_checkpoint_or_says_there_is_none() {
         "{err}"
     );
     let step: u64 = err
-        .split("non-finite loss at step ")
+        .split("the loss diverged at step ")
         .nth(1)
         .and_then(|t| t.split_whitespace().next())
         .and_then(|t| t.parse().ok())
         .unwrap_or_else(|| panic!("no step in: {err}"));
-    // The checkpoint kept is the one written at step - 2: its weights gave the finite loss of step - 1.
-    // The one written at step - 1 held the weights whose loss was the NaN; it was never promoted.
+    // The checkpoint kept is the one written at step - 2: its weights gave the sane loss of step - 1.
+    // The one written at step - 1 held the weights whose loss diverged; it was never promoted. With
+    // the bound on the loss's size (6.8e34 at step 12 on the EPYCs of docs/reliability.md, finite),
+    // that is the sane run's own last checkpoint when the divergence shows at step 12.
+    assert!(err.contains(&format!("(step {};", step - 2)), "{err}");
     assert!(
         run.join("checkpoints/world_model.pending.safetensors")
             .is_file(),
         "the unchecked checkpoint stays pending"
     );
     let kept = std::fs::read(run.join("checkpoints/world_model.safetensors")).expect("checkpoint");
-    assert!(
-        kept != sane || step <= 11,
-        "the sane checkpoint was not replaced"
+    assert_eq!(
+        kept == sane,
+        step == 12,
+        "the kept checkpoint is the one of step {}",
+        step - 2
     );
     // Resumed with a tiny rate for one update, it gives a finite loss again (with lr 1, though,
     // one update already broke the weights: a longer sane resume diverges too; docs/reliability.md).
@@ -365,7 +370,7 @@ fn divergence_names_the_last_good_checkpoint_or_says_there_is_none() {
     let out = common::lodac_injecting_nan(&args, Some(15));
     assert!(!out.status.success(), "the NaN was not caught");
     let err = stderr(&out);
-    assert!(err.contains("non-finite loss at step 15"), "{err}");
+    assert!(err.contains("the loss diverged at step 15"), "{err}");
     assert!(err.contains("the last good checkpoint"), "{err}");
     let out = ok(train(&run, &["--resume", "--set", "world_model.steps=20"]));
     assert!(stdout(&out).contains("20 updates"), "{}", stdout(&out));
@@ -416,5 +421,31 @@ fn a_world_model_goes_back_to_an_older_checkpoint_and_trains_the_same_updates_ag
         stderr(&out).contains("there are steps 4, 5, 6 (the current one)"),
         "{}",
         stderr(&out)
+    );
+    // A resume that changes the learning rate pins the checkpoint it starts from (6): it outlives
+    // the two newest entries, so the run can go back to it after many more checkpoints.
+    ok(train(&[
+        "--resume",
+        "--set",
+        "world_model.steps=12",
+        "--set",
+        "world_model.lr=0.0002",
+    ]));
+    for step in ["6", "10", "11"] {
+        assert!(history.join(step).is_dir(), "no history entry {step}");
+    }
+    assert!(!history.join("9").exists());
+    let out = ok(train(&[
+        "--resume-from",
+        "6",
+        "--set",
+        "world_model.steps=7",
+        "--set",
+        "world_model.lr=0.0002",
+    ]));
+    assert!(
+        stdout(&out).contains("7 updates (1 this run)"),
+        "{}",
+        stdout(&out)
     );
 }

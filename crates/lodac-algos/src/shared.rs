@@ -9,6 +9,20 @@ use lodac_nn::burn;
 use lodac_nn::burn::module::Param;
 use lodac_nn::{Device, Module, Tensor, TensorData};
 
+/// A training metric beyond this magnitude is a divergence even while it is finite. Sane runs stay
+/// far below it (the walker world model's loss is about 1.1e4, an agent's values are at most about
+/// `r_max / (1 - gamma)`, a few hundred), and a run that went bad shows far above it before it
+/// overflows: a world model resumed at a learning rate of 1 logged a loss of 6.8e34 one update later
+/// and trained on, finite, at 4.7e34; LODAC at rates of 1 reached a critic loss of 1e19 and a
+/// temperature of 5e16 (docs/reliability.md). Caught there, the error names a checkpoint from before
+/// the damage.
+pub const DIVERGENCE_BOUND: f64 = 1e12;
+
+/// Whether a metric says the run diverged: not finite, or beyond [`DIVERGENCE_BOUND`].
+pub fn diverged(value: f64) -> bool {
+    !value.is_finite() || value.abs() > DIVERGENCE_BOUND
+}
+
 /// A learned positive scalar `exp(log_alpha)`: a temperature or a Lagrange multiplier, learned in
 /// log space so that it stays positive. Parameter `log_alpha` `[1]` (the name the checkpoints
 /// store, for every use).

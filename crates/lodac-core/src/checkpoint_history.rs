@@ -13,7 +13,9 @@
 //! needs every writer of those files to replace them by rename, never to rewrite them in place, which
 //! holds for every lodac write (`crate::fs::atomic_write`): the rename leaves the linked bytes as
 //! they were. An entry is filled in `.partial-<step>/` and renamed, so that a kill leaves whole
-//! entries only. The newest [`KEEP`] entries stay.
+//! entries only. The newest [`KEEP`] entries stay, and one more: the checkpoint a resume with new
+//! learning rates started from ([`History::pin`], `history/pinned`), since a rate that ruins a run
+//! may take hundreds of updates to show, long after the newest entries were taken.
 
 use std::fs;
 use std::io;
@@ -47,7 +49,7 @@ impl History {
     }
 
     /// Keep `files` (a checkpoint of `step` and the files it names, each a plain file) as the entry
-    /// of `step`, then drop all but the newest [`KEEP`] entries. An entry of `step` that exists
+    /// of `step`, then drop all but the newest [`KEEP`] entries and the pinned one. An entry of `step` that exists
     /// already is the same checkpoint (a run resumed after a kill redoes the same steps) and is left
     /// as it is.
     pub fn archive(&self, step: u64, files: &[&Path]) -> io::Result<()> {
@@ -71,11 +73,38 @@ impl History {
             }
             fs::rename(&partial, &entry).map_err(|e| named(&entry, e))?;
         }
-        let steps = self.steps()?;
+        let pinned = self.pinned();
+        let steps: Vec<u64> = self
+            .steps()?
+            .into_iter()
+            .filter(|s| Some(*s) != pinned)
+            .collect();
         for old in &steps[..steps.len().saturating_sub(KEEP)] {
             remove_dir_if_present(&self.entry(*old))?;
         }
         Ok(())
+    }
+
+    /// Keep `files` as the entry of `step` (as [`archive`](Self::archive)) and pin it: it stays
+    /// until another step is pinned or a restore drops it. For the checkpoint a resume with new
+    /// learning rates starts from.
+    pub fn pin(&self, step: u64, files: &[&Path]) -> io::Result<()> {
+        fs::create_dir_all(&self.dir).map_err(|e| named(&self.dir, e))?;
+        // Written first: the entry pinned before becomes an ordinary one, which the archive's
+        // pruning keeps only if it is among the newest. A kill before the entry exists leaves a pin
+        // without an entry, which counts as none.
+        crate::fs::atomic_write(self.dir.join("pinned"), format!("{step}\n"))?;
+        self.archive(step, files)
+    }
+
+    /// The pinned step, if any (and if its entry exists).
+    pub fn pinned(&self) -> Option<u64> {
+        let step = fs::read_to_string(self.dir.join("pinned"))
+            .ok()?
+            .trim()
+            .parse()
+            .ok()?;
+        self.entry(step).is_dir().then_some(step)
     }
 
     /// The steps of the entries, ascending (none if the folder does not exist). Folders a killed
@@ -118,6 +147,12 @@ impl History {
             crate::fs::atomic_write(&to, bytes)?;
             written.push(to);
         }
+        // A pin from `step` on goes with its entry (else a later archive of that step would bring
+        // the pin back).
+        if self.pinned().is_some_and(|p| p >= step) {
+            crate::fs::remove_if_present(self.dir.join("pinned"))
+                .map_err(|e| named(&self.dir.join("pinned"), e))?;
+        }
         for later in self.steps()?.into_iter().filter(|s| *s >= step) {
             remove_dir_if_present(&self.entry(later))?;
         }
@@ -128,7 +163,17 @@ impl History {
     /// the checkpoints a diverged run can go back to.
     pub fn describe(&self) -> Option<String> {
         let steps = self.steps().ok().filter(|s| !s.is_empty())?;
-        let list: Vec<String> = steps.iter().map(u64::to_string).collect();
+        let pinned = self.pinned();
+        let list: Vec<String> = steps
+            .iter()
+            .map(|s| {
+                if Some(*s) == pinned {
+                    format!("{s} (where the last resume with new learning rates started)")
+                } else {
+                    s.to_string()
+                }
+            })
+            .collect();
         Some(format!(
             "older checkpoints in {}: steps {} (`--resume-from STEP` goes back to one)",
             self.dir.display(),
@@ -189,6 +234,39 @@ mod tests {
         );
         let text = history.describe().expect("entries");
         assert!(text.contains("steps 20, 30"), "{text}");
+    }
+
+    #[test]
+    fn the_pinned_entry_outlives_the_newest_ones_until_another_is_pinned() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let ck = tmp.path();
+        let history = History::new(ck);
+        let current = write(ck, "model.safetensors", "weights 3");
+        history.pin(3, &[&current]).expect("pin");
+        for step in 4_u64..9 {
+            write(ck, "model.safetensors", &format!("weights {step}"));
+            history.archive(step, &[&current]).expect("archive");
+        }
+        assert_eq!(history.pinned(), Some(3));
+        assert_eq!(history.steps().expect("steps"), vec![3, 7, 8]);
+        let text = history.describe().expect("entries");
+        assert!(text.contains("3 (where the last resume"), "{text}");
+        // A new pin: 3 is an ordinary entry now, and goes at the next archive.
+        write(ck, "model.safetensors", "weights 9");
+        history.pin(9, &[&current]).expect("pin");
+        assert_eq!(history.steps().expect("steps"), vec![7, 8, 9]);
+        // Restoring at or before the pinned step drops the pin with its entry.
+        history
+            .restore(8, ck, "model.safetensors")
+            .expect("restore");
+        assert_eq!(history.pinned(), None);
+        assert_eq!(history.steps().expect("steps"), vec![7]);
+        // ... for good: the same steps archived again are ordinary entries.
+        for step in [8_u64, 9, 10] {
+            history.archive(step, &[&current]).expect("archive");
+        }
+        assert_eq!(history.pinned(), None);
+        assert_eq!(history.steps().expect("steps"), vec![9, 10]);
     }
 
     #[test]

@@ -101,6 +101,8 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> RunDirError + '_ {
 pub struct RunDir {
     root: PathBuf,
     resumed: bool,
+    /// The `extendable` keys this resume changed (sorted), empty for a new run.
+    changed: Vec<String>,
     _lock: File,
 }
 
@@ -163,15 +165,20 @@ impl RunDir {
         if has_files && reuse == Reuse::Force {
             clear(root)?;
         }
+        let mut changed = Vec::new();
         if resumed {
             let stored_path = root.join("config.toml");
             let stored = fs::read_to_string(&stored_path).map_err(io(&stored_path))?;
-            let mut keys = differing_keys(&stored, config_toml, renamed);
-            keys.retain(|k| {
-                !extendable
-                    .iter()
-                    .any(|e| k == e || (e.ends_with('.') && k.starts_with(e)))
-            });
+            let (allowed, keys): (Vec<String>, Vec<String>) =
+                differing_keys(&stored, config_toml, renamed)
+                    .into_iter()
+                    .partition(|k| {
+                        extendable
+                            .iter()
+                            .any(|e| k == e || (e.ends_with('.') && k.starts_with(e)))
+                    });
+            changed = allowed;
+            changed.sort();
             if !keys.is_empty() {
                 return Err(RunDirError::ConfigChanged {
                     path: root.to_path_buf(),
@@ -182,6 +189,7 @@ impl RunDir {
         let dir = Self {
             root: root.to_path_buf(),
             resumed,
+            changed,
             _lock: lock,
         };
         dir.write("config.toml", config_toml)?;
@@ -211,6 +219,12 @@ impl RunDir {
     /// Whether this open continues an earlier run.
     pub fn resumed(&self) -> bool {
         self.resumed
+    }
+
+    /// The keys this resume was allowed to change and did (a longer run, new learning rates), as
+    /// dotted names; empty for a new run or an unchanged resume.
+    pub fn changed_keys(&self) -> &[String] {
+        &self.changed
     }
 
     /// The checkpoints folder.

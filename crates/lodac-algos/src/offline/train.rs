@@ -52,6 +52,10 @@ pub struct OfflineRun<'a> {
     pub penalty_lambda: f32,
     /// The run directory.
     pub dir: PathBuf,
+    /// Keep the checkpoint this run resumes from as the pinned entry of its history
+    /// ([`History::pin`]): the caller sets it when the resume changed a learning rate, so that the
+    /// run can go back to it (`--resume-from`) if the new rate ruins it over many checkpoints.
+    pub pin_resume_point: bool,
     /// Continue from `checkpoints/agent.safetensors`.
     pub resume: bool,
 }
@@ -230,6 +234,11 @@ pub fn train_offline(
         )
         .with_context(|| format!("loading B_synthetic from {}", file.display()))?;
         current = Some((state.synthetic_file.clone(), agent.updates()));
+        if run.pin_resume_point {
+            history
+                .pin(agent.updates(), &[&ck_path, &file])
+                .with_context(|| format!("pinning {} in the history", ck_path.display()))?;
+        }
         (state.iteration, synthetic)
     } else {
         // Alg. 1 lines 8-16: random-action rollouts until `initial_synthetic` transitions exist.
@@ -272,10 +281,18 @@ pub fn train_offline(
             let model = synthetic.sample(synthetic_rows, &mut rng);
             let metrics = agent.update(&real, &model);
             let updates = agent.updates();
-            if let Some((tag, value)) = metrics.iter().find(|(_, v)| !v.is_finite()) {
+            if let Some((tag, value)) = metrics
+                .iter()
+                .find(|(_, v)| crate::shared::diverged(f64::from(*v)))
+            {
+                let beyond = if value.is_finite() {
+                    " (beyond +-1e12: diverged)"
+                } else {
+                    ""
+                };
                 if ck_path.is_file() {
                     bail!(
-                        "update {updates}: {tag} = {value}; the last good checkpoint is {} (update \
+                        "update {updates}: {tag} = {value}{beyond}; the last good checkpoint is {} (update \
                          {good_update}; `--resume` continues from it, also with lower learning \
                          rates, e.g. `--resume --set <algorithm section>.critic_lr=...`){}",
                         ck_path.display(),
@@ -285,7 +302,7 @@ pub fn train_offline(
                     );
                 }
                 bail!(
-                    "update {updates}: {tag} = {value}; no agent checkpoint has been written yet, so \
+                    "update {updates}: {tag} = {value}{beyond}; no agent checkpoint has been written yet, so \
                      start again with other settings (`--force`)"
                 );
             }

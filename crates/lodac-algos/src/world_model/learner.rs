@@ -50,8 +50,10 @@ pub enum WorldModelError {
         /// What differs.
         message: String,
     },
-    /// A loss became NaN or infinite.
-    #[error("world model: non-finite loss at step {step} ({metrics:?})")]
+    /// A loss became NaN or infinite, or beyond [`crate::shared::DIVERGENCE_BOUND`].
+    #[error(
+        "world model: the loss diverged at step {step} (not finite, or beyond +-1e12: {metrics:?})"
+    )]
     NonFinite {
         /// The step.
         step: u64,
@@ -223,7 +225,7 @@ impl WorldModelLearner {
             train_step(model, &mut self.opt, batch, &self.config, rng, &self.device);
         self.model = Some(model);
         self.step += 1;
-        if !metrics.loss.is_finite() {
+        if crate::shared::diverged(f64::from(metrics.loss)) {
             return Err(WorldModelError::NonFinite {
                 step: self.step,
                 metrics,

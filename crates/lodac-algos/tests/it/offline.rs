@@ -342,6 +342,7 @@ fn run_loop(
         penalty_lambda: 1.0,
         dir: dir.to_path_buf(),
         resume,
+        pin_resume_point: false,
     };
     let mut agent = ToyAgent::new(2);
     let mut sink = Vec::new();
@@ -403,6 +404,7 @@ fn a_resume_from_a_corrupt_geometry_or_state_is_an_error_naming_the_file() {
             penalty_lambda: 1.0,
             dir: dir.path().to_path_buf(),
             resume: true,
+            pin_resume_point: false,
         };
         let mut agent = ToyAgent::new(2);
         let seeds = SeedTree::new(6);
