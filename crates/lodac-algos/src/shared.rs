@@ -231,3 +231,26 @@ impl MetricSink for Vec<(String, u64, f64)> {
 pub(crate) fn untracked<M: lodac_nn::Module>(module: &M) -> M {
     lodac_nn::init_params(module.clone()).no_grad()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_metric_diverged_when_it_is_not_finite_or_beyond_the_bound_either_side() {
+        for v in [
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            1.0000001e12,
+            -1.6e12,
+            6.8e34,
+        ] {
+            assert!(diverged(v), "{v}");
+        }
+        // The sane range: the walker world model's loss, a Q value, a capped CQL multiplier.
+        for v in [0.0, -11299.7, 230.0, 1e6, 1e12, -1e12] {
+            assert!(!diverged(v), "{v}");
+        }
+    }
+}
