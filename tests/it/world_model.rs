@@ -397,18 +397,17 @@ fn a_world_model_goes_back_to_an_older_checkpoint_and_trains_the_same_updates_ag
         assert!(history.join(step).join("world_model.safetensors").is_file());
     }
     assert!(!history.join("3").exists());
+    // `--resume-from STEP` to `steps` updates, `this_run` of them in this process.
+    let go_back = |step: &str, steps: u64, this_run: u64, extra: &[&str]| {
+        let length = format!("world_model.steps={steps}");
+        let mut args = vec!["--resume-from", step, "--set", &length];
+        args.extend(extra);
+        let out = ok(train(&args));
+        let want = format!("{steps} updates ({this_run} this run)");
+        assert!(stdout(&out).contains(&want), "{}", stdout(&out));
+    };
     let before = common::logged_up_to(&run, 6);
-    let out = ok(train(&[
-        "--resume-from",
-        "4",
-        "--set",
-        "world_model.steps=6",
-    ]));
-    assert!(
-        stdout(&out).contains("6 updates (2 this run)"),
-        "{}",
-        stdout(&out)
-    );
+    go_back("4", 6, 2, &[]);
     assert_eq!(
         common::logged_up_to(&run, 6),
         before,
@@ -435,17 +434,5 @@ fn a_world_model_goes_back_to_an_older_checkpoint_and_trains_the_same_updates_ag
         assert!(history.join(step).is_dir(), "no history entry {step}");
     }
     assert!(!history.join("9").exists());
-    let out = ok(train(&[
-        "--resume-from",
-        "6",
-        "--set",
-        "world_model.steps=7",
-        "--set",
-        "world_model.lr=0.0002",
-    ]));
-    assert!(
-        stdout(&out).contains("7 updates (1 this run)"),
-        "{}",
-        stdout(&out)
-    );
+    go_back("6", 7, 1, &["--set", "world_model.lr=0.0002"]);
 }
