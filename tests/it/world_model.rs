@@ -305,6 +305,25 @@ fn divergence_names_the_last_good_checkpoint_or_says_there_is_none() {
         err.contains("older checkpoints") && err.contains("--resume-from"),
         "{err}"
     );
+    // The resume that set the rate of 1 pinned its starting checkpoint (step 10) in the history,
+    // whenever the divergence shows: going back to it (in a copy of the run), a longer resume at the
+    // preset's rate trains on finite.
+    assert!(
+        err.contains("10 (where the last resume with new learning rates started)"),
+        "{err}"
+    );
+    let copy = tmp.path().join("sane-copy");
+    let copied = std::process::Command::new("cp")
+        .arg("-r")
+        .arg(&run)
+        .arg(&copy)
+        .status()
+        .expect("cp");
+    assert!(copied.success());
+    ok(train(
+        &copy,
+        &["--resume-from", "10", "--set", "world_model.steps=30"],
+    ));
     let step: u64 = err
         .split("the loss diverged at step ")
         .nth(1)
@@ -346,17 +365,6 @@ fn divergence_names_the_last_good_checkpoint_or_says_there_is_none() {
         "{}",
         stdout(&out)
     );
-    // The checkpoint of step 10, from before the rate of 1, is kept in the history while the
-    // divergence shows by step 14 (step 13 on the AVX2 and AVX-512 EPYCs of docs/reliability.md):
-    // going back to it, a longer resume at the preset's rate trains on finite.
-    if step <= 14 {
-        ok(train(
-            &run,
-            &["--resume-from", "10", "--set", "world_model.steps=30"],
-        ));
-    } else {
-        assert!(!run.join("checkpoints/history/10").exists());
-    }
 
     // A NaN from a healthy state (one reward of step 15 set to NaN by the fault-injection hook, as a
     // corrupted input would): the run stops, names the checkpoint of step 13 (step 14's stays
