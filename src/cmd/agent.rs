@@ -253,7 +253,7 @@ pub fn train(args: &TrainArgs) -> anyhow::Result<PathBuf> {
         penalty_lambda,
         dir: run_dir.path().to_path_buf(),
         resume,
-        pin_resume_point: changes_a_learning_rate(run_dir.changed_keys()),
+        pin_resume_point: crate::cmd::changes_a_learning_rate(run_dir.changed_keys()),
     };
     tracing::info!(
         "{}: {} iterations x {} updates on {} ({} transitions); world model {}",
@@ -291,10 +291,4 @@ pub fn read_inputs(run_dir: &Path) -> anyhow::Result<AgentInputs> {
     let text = std::fs::read_to_string(&path)
         .with_context(|| format!("{}: not an agent run directory", run_dir.display()))?;
     serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
-}
-
-/// Whether a resume's changed keys include a learning rate (`world_model.lr`, an algorithm's
-/// `*_lr`): such a resume pins the checkpoint it starts from in the run's history.
-pub fn changes_a_learning_rate(changed: &[String]) -> bool {
-    changed.iter().any(|k| k.ends_with("lr"))
 }

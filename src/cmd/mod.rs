@@ -44,6 +44,12 @@ pub fn open_run_dir(
     )
 }
 
+/// Whether a resume's changed keys include a learning rate (`world_model.lr`, an algorithm's
+/// `*_lr`): such a resume pins the checkpoint it starts from in the run's history.
+pub fn changes_a_learning_rate(changed: &[String]) -> bool {
+    changed.iter().any(|k| k.ends_with("lr"))
+}
+
 /// `--resume-from STEP`: make the checkpoint of `step` kept in `checkpoints/history/` (with the
 /// files it names) the run's current `checkpoint`, so that the resume continues from it; the entries
 /// from `step` on are dropped, since they belong to the run being abandoned. Nothing changes when the

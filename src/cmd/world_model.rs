@@ -333,7 +333,7 @@ pub fn train(args: TrainArgs) -> anyhow::Result<()> {
     };
     let mut current_step = checkpoint_step;
     if let Some(step) = checkpoint_step
-        && crate::cmd::agent::changes_a_learning_rate(run_dir.changed_keys())
+        && crate::cmd::changes_a_learning_rate(run_dir.changed_keys())
     {
         history
             .pin(step, &[&checkpoint])
