@@ -142,9 +142,10 @@ impl History {
         names.sort_by_key(|n| (n == last, n.clone()));
         let mut written = Vec::new();
         for name in names {
-            let to = into.join(&name);
-            let bytes = fs::read(entry.join(&name)).map_err(|e| named(&entry.join(&name), e))?;
-            crate::fs::atomic_write(&to, bytes)?;
+            let (from, to) = (entry.join(&name), into.join(&name));
+            // Streamed: an agent's entry holds its whole B_synthetic buffer.
+            let mut source = fs::File::open(&from).map_err(|e| named(&from, e))?;
+            crate::fs::atomic_write_with(&to, |file| io::copy(&mut source, file).map(|_| ()))?;
             written.push(to);
         }
         // A pin from `step` on goes with its entry (else a later archive of that step would bring

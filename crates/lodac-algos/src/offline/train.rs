@@ -261,8 +261,6 @@ pub fn train_offline(
     };
     // Random-action rollouts do not update the agent: a new run starts at 0.
     let resumed_from = agent.updates();
-    // The update of the checkpoint a divergence would name (the one resumed from, if any).
-    let mut good_update = resumed_from;
     if resumed_from > 0 {
         sink.resumed_at(resumed_from);
     }
@@ -286,11 +284,17 @@ pub fn train_offline(
                 .find(|(_, v)| crate::shared::diverged(f64::from(*v)))
             {
                 let beyond = if value.is_finite() {
-                    " (beyond +-1e12: diverged)"
+                    format!(
+                        " (beyond +-{:e}: diverged)",
+                        crate::shared::DIVERGENCE_BOUND
+                    )
                 } else {
-                    ""
+                    String::new()
                 };
                 if ck_path.is_file() {
+                    // The checkpoint a divergence names: the current one (the one resumed from, or
+                    // the last promoted).
+                    let good_update = current.as_ref().map_or(resumed_from, |(_, u)| *u);
                     bail!(
                         "update {updates}: {tag} = {value}{beyond}; the last good checkpoint is {} (update \
                          {good_update}; `--resume` continues from it, also with lower learning \
@@ -310,7 +314,6 @@ pub fn train_offline(
                 archive(&history, &ck_dir, &ck_path, current.as_ref())?;
                 promote(&ck_dir, &pending, &ck_path, &name)?;
                 current = Some((name, update));
-                good_update = update;
             }
             if updates.is_multiple_of(cfg.log_every) {
                 for (tag, value) in &metrics {

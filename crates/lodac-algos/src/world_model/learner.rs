@@ -52,7 +52,8 @@ pub enum WorldModelError {
     },
     /// A loss became NaN or infinite, or beyond [`crate::shared::DIVERGENCE_BOUND`].
     #[error(
-        "world model: the loss diverged at step {step} (not finite, or beyond +-1e12: {metrics:?})"
+        "world model: the loss diverged at step {step} (not finite, or beyond +-{:e}: {metrics:?})",
+        crate::shared::DIVERGENCE_BOUND
     )]
     NonFinite {
         /// The step.
