@@ -167,6 +167,19 @@ fn make(args: MakeArgs) -> anyhow::Result<()> {
         // clap enforces exactly one of --policy and --kind, and --kind with --from.
         _ => anyhow::bail!("give either --policy, or --kind with --from"),
     };
+    // Two processes making one folder would each collect it whole and the second would fail at the
+    // end; the claim makes the second refuse at once, naming the first (as the pipeline's stages do).
+    let claim = super::claim_dir(&args.out);
+    let _claim = match lodac_log::run_dir::lock_folder(&claim) {
+        Ok(claim) => claim,
+        Err(lodac_log::run_dir::RunDirError::Locked(_, pid)) => anyhow::bail!(
+            "{} is being made by another lodac process{} (its claim {}/.lock); wait for it to finish, or stop it and run this again",
+            args.out.display(),
+            pid.map_or(String::new(), |pid| format!(", pid {pid}")),
+            claim.display()
+        ),
+        Err(e) => return Err(e.into()),
+    };
     let summary = make_dataset_with_progress(&MakeDatasetOptions {
         seed: config.run.seed,
         env: config.env,

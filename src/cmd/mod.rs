@@ -44,6 +44,16 @@ pub fn open_run_dir(
     )
 }
 
+/// The claim folder of a stage (or a dataset being made) in `dir`: its sibling `<name>.claim`,
+/// which holds only a `.lock`. A process holds it from before the work until the work is marked
+/// done, so two processes never make the same folder at once (the pipeline's stages and `lodac
+/// dataset make` use the same one).
+pub fn claim_dir(dir: &Path) -> std::path::PathBuf {
+    let mut name = dir.file_name().unwrap_or_default().to_os_string();
+    name.push(".claim");
+    dir.with_file_name(name)
+}
+
 /// Whether a resume's changed keys include a learning rate (`world_model.lr`, an algorithm's
 /// `*_lr`): such a resume pins the checkpoint it starts from in the run's history.
 pub fn changes_a_learning_rate(changed: &[String]) -> bool {

@@ -362,13 +362,6 @@ fn with_task(layers: &ConfigArgs, task: &str) -> ConfigArgs {
 /// How often a pipeline waiting for another process's stage looks again.
 const WAIT_POLL: std::time::Duration = std::time::Duration::from_secs(1);
 
-/// The claim folder of a stage in `dir`: its sibling `<name>.claim` (it holds only a `.lock`).
-fn claim_dir(dir: &Path) -> PathBuf {
-    let mut name = dir.file_name().unwrap_or_default().to_os_string();
-    name.push(".claim");
-    dir.with_file_name(name)
-}
-
 /// The run-directory error behind `error`, if there is one.
 fn run_dir_error(error: &anyhow::Error) -> Option<&RunDirError> {
     error.chain().find_map(|c| c.downcast_ref())
@@ -440,7 +433,7 @@ impl Stage {
         // lock (its run directory's, or `eval/`'s) is released when the work returns, before the
         // stage is marked done; a second process that looked in that gap found the stage neither
         // held nor done and ran it again (`tests/it/pipeline.rs` caught it under load, session 19).
-        let claim_dir = claim_dir(dir);
+        let claim_dir = super::claim_dir(dir);
         let reused = loop {
             if self.done() {
                 break true;

@@ -378,6 +378,47 @@ fn dataset_make_is_valid_reproducible_and_calibrated() {
 }
 
 #[test]
+fn a_dataset_another_process_is_making_is_refused_naming_that_process() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let dest = tmp.path().join("d");
+    let make = || {
+        lodac(&[
+            "dataset",
+            "make",
+            "--task",
+            "point_mass_risky",
+            "--policy",
+            "random",
+            "--transitions",
+            "20",
+            "--out",
+            dest.to_str().expect("utf8"),
+            "--set",
+            "env.image_size=32",
+        ])
+    };
+    // This test process holds the claim that `dataset make` (and the pipeline's dataset stage) takes.
+    let claim = lodac_log::run_dir::lock_folder(&tmp.path().join("d.claim")).expect("claim");
+    let out = make();
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    let expected = format!(
+        "being made by another lodac process, pid {}",
+        std::process::id()
+    );
+    assert!(stderr(&out).contains(&expected), "{}", stderr(&out));
+    assert!(
+        !dest.exists(),
+        "the refused command made {}",
+        dest.display()
+    );
+    // Once the other process is gone, the same command makes it.
+    drop(claim);
+    let out = make();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(dest.join("manifest.json").is_file());
+}
+
+#[test]
 fn a_closed_stdout_ends_the_command_quietly_with_status_141() {
     // `lodac env list | head -0`: the reader is gone before the first write. The pipe's read end is
     // dropped before the child starts, so every write gets EPIPE (no race with the reader).
