@@ -142,8 +142,17 @@ pub fn run(command: DatasetCommand) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// [`make_dataset`] with a progress bar on stderr over the collected transitions.
+/// [`make_dataset`] with a progress bar on stderr over the collected transitions. The caller holds
+/// the claim on `opts.out` ([`super::claim_dir`]: `lodac dataset make` takes it, the pipeline's
+/// dataset stage runs under it), so the `.partial-` folders that killed generations left beside it
+/// are stale and removed first.
 pub fn make_dataset_with_progress(opts: &MakeDatasetOptions) -> anyhow::Result<DatasetSummary> {
+    for stale in lodac_data::remove_stale_partials(&opts.out)? {
+        tracing::info!(
+            "removed {}: the unfinished folder of a killed generation",
+            stale.display()
+        );
+    }
     let total = opts.transitions as u64;
     let mut bar: Option<Progress> = None;
     let summary = make_dataset(opts, &mut |label, n| {

@@ -169,6 +169,21 @@ fn temporaries(root: &Path) -> Vec<PathBuf> {
         .collect()
 }
 
+/// What a killed writer leaves under `root`: the temporaries, and the files in unfinished dataset
+/// folders (`.partial-`). A finished run must have none.
+fn unfinished(root: &Path) -> Vec<PathBuf> {
+    files(root)
+        .into_iter()
+        .filter(|p| is_temporary(p) || in_partial_dataset(p))
+        .collect()
+}
+
+/// Whether `path` lies in a dataset's unfinished `{dest}.partial-{pid}` folder.
+fn in_partial_dataset(path: &Path) -> bool {
+    path.components()
+        .any(|c| c.as_os_str().to_string_lossy().contains(DATASET_TARGET))
+}
+
 /// The files the comparison reads, by relative path: what a later stage, a resume or a user reads.
 /// Logs with only wall-clock content (`run.json`) or no text form (event files, images) are left out.
 /// Each is put in a canonical form first ([`canonical`]).
@@ -374,14 +389,21 @@ fn kill(mut child: Child) {
 /// The writes a write-kill waits for, one drawn per kill: a checkpoint, a latent or replay buffer, a
 /// dataset episode, an evaluation's returns or report, or any file (after a random number of others).
 /// If the attempt makes no such write (its stage is done), the random delay ends it.
-const WRITE_TARGETS: [&str; 6] = [
+const WRITE_TARGETS: [&str; 7] = [
     ".safetensors.",
     ".f32.",
     ".npz.",
     ".returns.csv.",
     ".report.json.",
+    DATASET_TARGET,
     "",
 ];
+
+/// The write target "while a dataset is generated": any file (an episode, or its temporary) in a
+/// dataset's unfinished `{dest}.partial-{pid}` folder, which a killed generation leaves behind and
+/// the next one must remove. An episode's own write lasts a few milliseconds, so `.npz.` alone
+/// rarely lands (no campaign before session 23 landed one).
+const DATASET_TARGET: &str = ".partial-";
 
 /// Run one attempt; kill it after `delay` or, if `at_write` is set, when a new temporary file whose
 /// name contains its pattern appears, after `skip` others (whichever comes first).
@@ -399,9 +421,17 @@ fn attempt(
             return Ending::Finished(child.wait_with_output().expect("output"));
         }
         if let Some((pattern, skip)) = at_write {
-            for p in temporaries(runs) {
-                let name = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
-                if name.contains(pattern) && seen.insert(p.clone()) && seen.len() > skip {
+            let (candidates, matched): (Vec<PathBuf>, fn(&Path, &str) -> bool) =
+                if pattern == DATASET_TARGET {
+                    (files(runs), |p, _| in_partial_dataset(p))
+                } else {
+                    (temporaries(runs), |p, pattern| {
+                        let name = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
+                        name.contains(pattern)
+                    })
+                };
+            for p in candidates {
+                if matched(&p, pattern) && seen.insert(p.clone()) && seen.len() > skip {
                     kill(child);
                     return Ending::AtWrite(p);
                 }
@@ -422,6 +452,7 @@ fn interrupted_run(
     runs: &Path,
     kills: u64,
     reference_secs: f64,
+    aim_at_dataset: bool,
     rng: &mut ChaCha8Rng,
 ) -> (BTreeMap<PathBuf, Vec<u8>>, String, u64, u64) {
     let mut done = 0;
@@ -439,17 +470,24 @@ fn interrupted_run(
         );
         let before = footprint(runs);
         let delay = Duration::from_secs_f64(scale * rng.random_range(0.1..1.0));
-        let at_write = (done % 2 == 1).then(|| {
-            let pattern = WRITE_TARGETS[rng.random_range(0..WRITE_TARGETS.len())];
-            let skip = if pattern.is_empty() {
-                rng.random_range(0..12usize)
-            } else {
-                0
-            };
-            (pattern, skip)
-        });
+        // Every other trial (the first, so CI's one trial too) aims its first kill into the
+        // dataset's generation (after 0-7 of its files), which a random delay rarely hits: it is a
+        // short stage early in the run.
+        let at_write = if done == 0 && aim_at_dataset {
+            Some((DATASET_TARGET, rng.random_range(0..8usize)))
+        } else {
+            (done % 2 == 1).then(|| {
+                let pattern = WRITE_TARGETS[rng.random_range(0..WRITE_TARGETS.len())];
+                let skip = if pattern.is_empty() {
+                    rng.random_range(0..12usize)
+                } else {
+                    0
+                };
+                (pattern, skip)
+            })
+        };
         let ending = attempt(target, runs, delay, at_write);
-        let left = temporaries(runs).len();
+        let left = unfinished(runs).len();
         match ending {
             Ending::Finished(out) => {
                 assert!(
@@ -472,7 +510,7 @@ fn interrupted_run(
                 done + 1,
                 path.display(),
                 if left > 0 {
-                    " (its temporary file stayed)"
+                    " (its unfinished file stayed)"
                 } else {
                     ""
                 }
@@ -491,10 +529,10 @@ fn interrupted_run(
         common::stderr(&out)
     );
     let results = target.results(runs, &out);
-    let leftovers = temporaries(runs);
+    let leftovers = unfinished(runs);
     assert!(
         leftovers.is_empty(),
-        "temporary files left after the runs finished: {leftovers:?}"
+        "temporary files (or unfinished dataset folders) left after the runs finished: {leftovers:?}"
     );
     // A trial whose last delays outlast the remaining work lands fewer kills; it still compares.
     assert!(done >= 1, "no kill landed before the run finished");
@@ -544,8 +582,14 @@ fn campaign(target: Target) {
     let (mut identical, mut killed, mut mid_write) = (0, 0, 0);
     for trial in 0..trials {
         let runs = tmp.path().join(format!("trial-{trial}"));
-        let (got, table, landed, mid) =
-            interrupted_run(target, &runs, kills, reference_secs, &mut rng);
+        let (got, table, landed, mid) = interrupted_run(
+            target,
+            &runs,
+            kills,
+            reference_secs,
+            trial % 2 == 0,
+            &mut rng,
+        );
         (killed, mid_write) = (killed + landed, mid_write + mid);
         let differ: Vec<&PathBuf> = reference
             .keys()

@@ -59,4 +59,6 @@ pub use relabel::{
 };
 pub use replay::{HostBatch, LatentGeometry, ReplayBuffer};
 pub use sample::{SequenceBatch, TransitionBatch};
-pub use writer::{DatasetWriter, episode_file_name, is_partial, partial_dir, write_episode};
+pub use writer::{
+    DatasetWriter, episode_file_name, is_partial, partial_dir, remove_stale_partials, write_episode,
+};

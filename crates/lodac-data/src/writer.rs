@@ -34,6 +34,43 @@ pub fn partial_dir(dest: &Path) -> PathBuf {
     dest.with_file_name(format!("{name}.partial-{}", std::process::id()))
 }
 
+/// Remove the temporary folders (`{dest}.partial-{pid}`, any pid) that killed generations of `dest`
+/// left, and return them. Only for a caller that holds the claim on `dest` which every generation
+/// holds (`lodac dataset make`, the pipeline's dataset stage): then no live writer owns one of them.
+/// A folder whose name merely starts alike (`{dest}.partial-x`) is left alone.
+pub fn remove_stale_partials(dest: &Path) -> Result<Vec<PathBuf>, DataError> {
+    let (Some(parent), Some(name)) = (dest.parent(), dest.file_name()) else {
+        return Ok(Vec::new());
+    };
+    let parent = if parent.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        parent
+    };
+    let prefix = format!("{}.partial-", name.to_string_lossy());
+    let entries = match fs::read_dir(parent) {
+        Ok(entries) => entries,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => return Err(DataError::io(parent, e)),
+    };
+    let mut removed = Vec::new();
+    for entry in entries {
+        let entry = entry.map_err(|e| DataError::io(parent, e))?;
+        let file_name = entry.file_name();
+        let file_name = file_name.to_string_lossy();
+        let is_stale = file_name
+            .strip_prefix(&prefix)
+            .is_some_and(|pid| !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit()));
+        if is_stale {
+            let path = entry.path();
+            fs::remove_dir_all(&path).map_err(|e| DataError::io(&path, e))?;
+            removed.push(path);
+        }
+    }
+    removed.sort();
+    Ok(removed)
+}
+
 /// True if `dir`'s name marks an unfinished generation (`*.partial-*`).
 pub fn is_partial(dir: &Path) -> bool {
     dir.file_name()

@@ -6,7 +6,7 @@ use std::fs;
 
 use lodac_data::{
     DataError, Dataset, DatasetKind, DatasetWriter, Episode, MANIFEST_FILE, Manifest, Seeds,
-    inspect, partial_dir,
+    inspect, partial_dir, remove_stale_partials,
 };
 
 fn episodes() -> Vec<Episode> {
@@ -176,4 +176,42 @@ fn inspection_numbers() {
     assert_eq!(report.fraction_penalised, Some(0.0));
     // numpy.histogram([0, 0.1, ..., 0.9] x 10, bins=5): 20 per bin.
     assert_eq!(report.reward_histogram.counts, vec![20; 5]);
+}
+
+#[test]
+fn the_partial_folders_of_killed_generations_are_removed_and_nothing_else() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let dest = tmp.path().join("ds");
+    // Two killed generations (other pids), each with an episode and an unfinished temporary in it.
+    for pid in ["123", "4567"] {
+        let partial = tmp.path().join(format!("ds.partial-{pid}"));
+        fs::create_dir_all(&partial).expect("mkdir");
+        fs::write(partial.join("000000-7.npz"), b"x").expect("write");
+        fs::write(partial.join(".000001-7.npz.123.tmp"), b"x").expect("write");
+    }
+    // Not partial folders of `ds`: another dataset's, a name that only starts alike, the claim.
+    for other in ["ds2.partial-123", "ds.partial-x", "ds.claim"] {
+        fs::create_dir_all(tmp.path().join(other)).expect("mkdir");
+    }
+    let removed = remove_stale_partials(&dest).expect("remove");
+    assert_eq!(
+        removed,
+        vec![
+            tmp.path().join("ds.partial-123"),
+            tmp.path().join("ds.partial-4567")
+        ]
+    );
+    let mut left: Vec<String> = fs::read_dir(tmp.path())
+        .expect("ls")
+        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+        .collect();
+    left.sort();
+    assert_eq!(left, ["ds.claim", "ds.partial-x", "ds2.partial-123"]);
+    // Nothing to remove, and a parent that does not exist, are not errors.
+    assert!(remove_stale_partials(&dest).expect("again").is_empty());
+    assert!(
+        remove_stale_partials(&tmp.path().join("no/such/ds"))
+            .expect("none")
+            .is_empty()
+    );
 }
