@@ -170,7 +170,7 @@ fn scatter_add_every_second(dst: &mut [f32], src: &[f32]) {
 /// `dst [m, n] = lhs [m, k] rhs [k, n]`, each operand given by its (row, column) strides, with
 /// `parallelism` inside the product.
 #[allow(unsafe_code)]
-fn gemm_strided(
+pub(crate) fn gemm_strided(
     (m, n, k): (usize, usize, usize),
     dst: &mut [f32],
     lhs: &[f32],

@@ -144,13 +144,7 @@ impl TwinLinear {
     /// - `x`: `[2, rows, d_in]` (or `[1, rows, d_in]`, shared by both critics)
     /// - returns: `[2, rows, d_out]`
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        let [k, rows, d_in] = x.dims();
-        let x = if k == TWIN {
-            x
-        } else {
-            x.expand([TWIN, rows, d_in])
-        };
-        x.matmul(self.weight.val()) + self.bias.val()
+        crate::twin_linear::twin_linear(x, self.weight.val(), self.bias.val())
     }
 }
 

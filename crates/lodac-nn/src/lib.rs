@@ -15,6 +15,8 @@
 //!   network.
 //! - [`twin_norm`] — the twin critics' LayerNorm and activation fused into one CPU operation with its
 //!   own backward pass ([`gemm_conv`] does the same for the world model's convolutions).
+//! - [`twin_linear`] — the twin critics' linear layer as one CPU operation with its own backward
+//!   pass, the same bits as burn's matmul and add without their output copies.
 //! - [`noise`] — standard normal noise drawn on the host from a seeded generator.
 //! - [`ops`] — [`logsumexp`].
 //! - [`checkpoint`] — named modules and tensors in one safetensors file with JSON metadata, shape-checked
@@ -74,6 +76,7 @@ pub mod ops;
 pub mod optim;
 pub mod polyak;
 pub mod rssm;
+pub mod twin_linear;
 pub mod twin_norm;
 pub mod world_model;
 

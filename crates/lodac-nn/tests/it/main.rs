@@ -11,6 +11,7 @@ mod elu;
 mod exp_kernel;
 mod gemm_conv;
 mod nn;
+mod twin_linear;
 mod twin_norm;
 mod world_model_golden;
 mod world_model_nets;

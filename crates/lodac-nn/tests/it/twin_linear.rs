@@ -1,0 +1,94 @@
+//! The twin linear layer (`lodac_nn::twin_linear`) against the same layer written with burn's own
+//! ops (`expand`, batched `matmul`, broadcast add, differentiated by burn's autodiff): values and
+//! the gradients of x, the weight and the bias must be the same bits, for a per-critic and a shared
+//! input, at shapes on each side of burn-flex's two threading thresholds (one product on every
+//! thread, the two products side by side, both in turn).
+
+use lodac_nn::twin_linear::{twin_linear, twin_linear_composed};
+use lodac_nn::{Distribution, Tensor, default_device, gemm_conv::applies_on, seed};
+
+fn host<const D: usize>(t: Tensor<D>) -> Vec<u32> {
+    t.into_data()
+        .try_to_vec::<f32>()
+        .expect("f32 values")
+        .into_iter()
+        .map(f32::to_bits)
+        .collect()
+}
+
+/// `(inputs: 1 shared or 2, rows, d_in, d_out)`: the critic's layers at the `debug` and `cpu`
+/// shapes (hidden 256 x 256 over 2048 rows: one product per thread; 64 x 64 over 512 rows: side by
+/// side; the output layer, d_out = 1: in turn), the fraction embedding (shared input), odd sizes.
+const CASES: [(usize, usize, usize, usize); 7] = [
+    (2, 2048, 256, 256),
+    (2, 512, 64, 64),
+    (2, 300, 128, 1),
+    (1, 640, 64, 256),
+    (1, 7, 3, 5),
+    (2, 1, 8, 3),
+    (2, 33, 17, 9),
+];
+
+#[test]
+fn the_twin_linear_op_gives_burns_bits_values_and_gradients() {
+    // flex's generator is process-wide: no other test may draw while this one does.
+    let _rng = crate::common::rng_lock();
+    let device = default_device();
+    assert!(applies_on(&device), "otherwise both sides are burn's ops");
+    seed(&device, 21);
+    let normal = Distribution::Normal(0.0, 1.0);
+    for (inputs, rows, d_in, d_out) in CASES {
+        let x = Tensor::<3>::random([inputs, rows, d_in], normal, &device).require_grad();
+        let w = (Tensor::<3>::random([2, d_in, d_out], normal, &device) * 0.1).require_grad();
+        let b = Tensor::<3>::random([2, 1, d_out], normal, &device).require_grad();
+        let ours = twin_linear(x.clone(), w.clone(), b.clone());
+        let burns = twin_linear_composed(x.clone(), w.clone(), b.clone());
+        assert_eq!(ours.dims(), [2, rows, d_out]);
+        let case = format!("{inputs} x {rows} x {d_in} -> {d_out}");
+        assert!(
+            host(ours.clone()) == host(burns.clone()),
+            "{case}: the values differ from burn's"
+        );
+        let weights = Tensor::<3>::random([2, rows, d_out], normal, &device);
+        let g = (ours * weights.clone()).sum().backward();
+        let g_ref = (burns * weights).sum().backward();
+        for (what, p) in [("x", &x), ("weight", &w), ("bias", &b)] {
+            let (a, r) = (p.grad(&g).expect("grad"), p.grad(&g_ref).expect("grad"));
+            assert_eq!(a.dims(), r.dims(), "{case}: {what} gradient shape");
+            assert!(
+                host(a) == host(r),
+                "{case}: the {what} gradient differs from burn's"
+            );
+        }
+    }
+}
+
+#[test]
+fn the_twin_linear_op_runs_without_autodiff_and_on_an_untracked_input() {
+    let _rng = crate::common::rng_lock();
+    let device = default_device();
+    seed(&device, 22);
+    let normal = Distribution::Normal(0.0, 1.0);
+    // No autodiff at all (acting, evaluation).
+    let plain = device.clone().without_autodiff();
+    let x = Tensor::<3>::random([2, 40, 6], normal, &plain);
+    let w = Tensor::<3>::random([2, 6, 4], normal, &plain);
+    let b = Tensor::<3>::random([2, 1, 4], normal, &plain);
+    assert!(
+        host(twin_linear(x.clone(), w.clone(), b.clone())) == host(twin_linear_composed(x, w, b))
+    );
+    // An input that needs no gradient (the fraction embedding of fixed fractions): only the
+    // parameters get one.
+    let x = Tensor::<3>::random([1, 40, 6], normal, &device);
+    let w = Tensor::<3>::random([2, 6, 4], normal, &device).require_grad();
+    let b = Tensor::<3>::random([2, 1, 4], normal, &device).require_grad();
+    let g = twin_linear(x.clone(), w.clone(), b.clone())
+        .sum()
+        .backward();
+    let g_ref = twin_linear_composed(x.clone(), w.clone(), b.clone())
+        .sum()
+        .backward();
+    assert!(x.grad(&g).is_none());
+    assert!(host(w.grad(&g).expect("dw")) == host(w.grad(&g_ref).expect("dw")));
+    assert!(host(b.grad(&g).expect("db")) == host(b.grad(&g_ref).expect("db")));
+}
