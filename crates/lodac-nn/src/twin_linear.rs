@@ -9,8 +9,10 @@
 //! by the `gemm` crate and owned by the tensor, and the bias is added in place.
 //!
 //! The arithmetic is burn's, operation for operation, so the results are the same bits (checked in
-//! `tests/it/twin_linear.rs`): the same `gemm::gemm` call per critic with the same strides and the
-//! same choice of threading as burn-flex's batched matmul; the bias added after the product; the
+//! `tests/it/twin_linear.rs`): the same `gemm::gemm` call per critic, on the operands read in place
+//! with their own strides (`flex_util::MatrixView`: the `gemm` crate picks its kernels by the strides, so a
+//! contiguous copy of a transposed input can round differently), and the same choice of threading
+//! as burn-flex's batched matmul; the bias added after the product; the
 //! gradients `dx = dy W^T`, `dW = x^T dy` as burn's matmul backward computes them, and `db` (and,
 //! for a shared input, `dx` over the two critics) reduced by burn's own `sum_dim`, as its broadcast
 //! and `expand` backward passes do. Implemented on burn's CPU backend; [`twin_linear`] falls back to
@@ -26,7 +28,7 @@ use burn::backend::{Backend, Dispatch, Flex, TensorMetadata, backend_extension};
 use burn::tensor::DType;
 use rayon::prelude::*;
 
-use crate::flex_util::{contiguous, flex, values};
+use crate::flex_util::{MatrixView, contiguous, flex, readable, values};
 use crate::gemm_conv::applies_on;
 use crate::{Tensor, iqn::TWIN};
 
@@ -110,18 +112,18 @@ impl TwinLinearBackend for Flex {
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
     ) -> FloatTensor<Self> {
-        let [inputs, rows, d_in] = x.shape().dims::<3>();
+        let [_, rows, d_in] = x.shape().dims::<3>();
         let d_out = weight.shape().dims::<3>()[2];
-        let (x, weight, bias) = (contiguous(x), contiguous(weight), contiguous(bias));
-        let (xv, wv, bv) = (values(&x), values(&weight), values(&bias));
+        let (x, weight, bias) = (readable(x), readable(weight), contiguous(bias));
+        let (xv, wv, bv) = (view(&x), view(&weight), values(&bias));
         let mut y = vec![0.0f32; TWIN * rows * d_out];
         twin_products(
             (rows, d_out, d_in),
             &mut y,
-            |c| &xv[(c % inputs) * rows * d_in..][..rows * d_in],
-            (d_in, 1),
-            |c| &wv[c * d_in * d_out..][..d_in * d_out],
-            (d_out, 1),
+            |c| xv.matrix(c),
+            xv.strides(),
+            |c| wv.matrix(c),
+            wv.strides(),
         );
         // The bias after the product, as burn's broadcast add (one f32 addition per value), in
         // blocks of rows on rayon's threads (at the `cpu` shape the CQL rows make this a pass over
@@ -146,37 +148,41 @@ impl TwinLinearBackend for Flex {
     ) -> FloatTensor<Self> {
         let [_, d_in, d_out] = weight.shape().dims::<3>();
         let rows = dy.shape().dims::<3>()[1];
-        let (dy, weight) = (contiguous(dy), contiguous(weight));
-        let (dyv, wv) = (values(&dy), values(&weight));
-        // W_k^T is W_k read with its strides swapped (burn's transpose view).
+        let (dy, weight) = (readable(dy), readable(weight));
+        let (dyv, wv) = (view(&dy), view(&weight));
         let mut dx = vec![0.0f32; TWIN * rows * d_in];
         twin_products(
             (rows, d_in, d_out),
             &mut dx,
-            |c| &dyv[c * rows * d_out..][..rows * d_out],
-            (d_out, 1),
-            |c| &wv[c * d_in * d_out..][..d_in * d_out],
-            (1, d_out),
+            |c| dyv.matrix(c),
+            dyv.strides(),
+            |c| wv.matrix(c),
+            wv.transposed().strides(),
         );
         flex(dx, [TWIN, rows, d_in])
     }
 
     fn twin_linear_weight_grad(x: FloatTensor<Self>, dy: FloatTensor<Self>) -> FloatTensor<Self> {
-        let [inputs, rows, d_in] = x.shape().dims::<3>();
+        let [_, rows, d_in] = x.shape().dims::<3>();
         let d_out = dy.shape().dims::<3>()[2];
-        let (x, dy) = (contiguous(x), contiguous(dy));
-        let (xv, dyv) = (values(&x), values(&dy));
+        let (x, dy) = (readable(x), readable(dy));
+        let (xv, dyv) = (view(&x), view(&dy));
         let mut dw = vec![0.0f32; TWIN * d_in * d_out];
         twin_products(
             (d_in, d_out, rows),
             &mut dw,
-            |c| &xv[(c % inputs) * rows * d_in..][..rows * d_in],
-            (1, d_in),
-            |c| &dyv[c * rows * d_out..][..rows * d_out],
-            (d_out, 1),
+            |c| xv.matrix(c),
+            xv.transposed().strides(),
+            |c| dyv.matrix(c),
+            dyv.strides(),
         );
         flex(dw, [TWIN, d_in, d_out])
     }
+}
+
+/// The in-place view of a tensor [`readable`] returned.
+fn view(t: &FloatTensor<Flex>) -> MatrixView<'_> {
+    MatrixView::of(t).expect("readable: no negative strides")
 }
 
 /// The op's backward. State: the input `x` and the weight (inner-backend tensors, shared, not

@@ -92,3 +92,41 @@ fn the_twin_linear_op_runs_without_autodiff_and_on_an_untracked_input() {
     assert!(host(w.grad(&g).expect("dw")) == host(w.grad(&g_ref).expect("dw")));
     assert!(host(b.grad(&g).expect("db")) == host(b.grad(&g_ref).expect("db")));
 }
+
+/// burn-flex's matmul reads its operands in place with their own strides, and the `gemm` crate
+/// picks its kernels by them (a matrix-vector product of a transposed input rounds differently
+/// from the same product of a contiguous copy): the op reads a transposed or sliced input, and a
+/// transposed output gradient, as burn does.
+#[test]
+fn strided_inputs_give_burns_bits() {
+    let _rng = crate::common::rng_lock();
+    let device = default_device();
+    seed(&device, 23);
+    let normal = Distribution::Normal(0.0, 1.0);
+    for (rows, d_in, d_out) in [(300, 128, 1), (64, 32, 48)] {
+        let w = (Tensor::<3>::random([2, d_in, d_out], normal, &device) * 0.1).require_grad();
+        let b = Tensor::<3>::random([2, 1, d_out], normal, &device).require_grad();
+        let transposed = Tensor::<3>::random([2, d_in, rows], normal, &device).require_grad();
+        let wide = Tensor::<3>::random([2, rows, d_in + 5], normal, &device).require_grad();
+        // Each side gets its own view node of the leaf (a graph is consumed by its backward).
+        let views: [(&str, &dyn Fn() -> Tensor<3>); 2] = [
+            ("transposed", &|| transposed.clone().swap_dims(1, 2)),
+            ("sliced", &|| {
+                wide.clone().slice([0..2, 0..rows, 2..2 + d_in])
+            }),
+        ];
+        for (what, x) in views {
+            let case = format!("{rows} x {d_in} -> {d_out}, {what}");
+            let ours = twin_linear(x(), w.clone(), b.clone());
+            let burns = twin_linear_composed(x(), w.clone(), b.clone());
+            assert!(host(ours.clone()) == host(burns.clone()), "{case}: values");
+            let weights = Tensor::<3>::random([2, d_out, rows], normal, &device).swap_dims(1, 2);
+            let g = (ours * weights.clone()).sum().backward();
+            let g_ref = (burns * weights).sum().backward();
+            assert!(
+                host(w.grad(&g).expect("dw")) == host(w.grad(&g_ref).expect("dw")),
+                "{case}: weight gradient"
+            );
+        }
+    }
+}
