@@ -362,18 +362,7 @@ fn dataset_make_is_valid_reproducible_and_calibrated() {
         );
     }
     // An existing folder is never overwritten.
-    let out = lodac(&[
-        "dataset",
-        "make",
-        "--task",
-        "point_mass_risky",
-        "--policy",
-        "random",
-        "--transitions",
-        "10",
-        "--out",
-        a.to_str().expect("utf8"),
-    ]);
+    let out = common::random_dataset_make(&a, 10, &[]);
     assert!(!out.status.success());
 }
 
@@ -381,22 +370,7 @@ fn dataset_make_is_valid_reproducible_and_calibrated() {
 fn a_dataset_another_process_is_making_is_refused_naming_that_process() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let dest = tmp.path().join("d");
-    let make = || {
-        lodac(&[
-            "dataset",
-            "make",
-            "--task",
-            "point_mass_risky",
-            "--policy",
-            "random",
-            "--transitions",
-            "20",
-            "--out",
-            dest.to_str().expect("utf8"),
-            "--set",
-            "env.image_size=32",
-        ])
-    };
+    let make = || common::random_dataset_make(&dest, 20, &["--set", "env.image_size=32"]);
     // This test process holds the claim that `dataset make` (and the pipeline's dataset stage) takes.
     let claim = lodac_log::run_dir::lock_folder(&tmp.path().join("d.claim")).expect("claim");
     let out = make();

@@ -79,8 +79,16 @@ pub fn make_random_dataset_with(
     reference_episodes: u32,
     extra: &[&str],
 ) {
-    let (transitions, reference_episodes) =
-        (transitions.to_string(), reference_episodes.to_string());
+    let reference_episodes = reference_episodes.to_string();
+    let mut args = vec!["--reference-episodes", &reference_episodes];
+    args.extend(extra);
+    ok(random_dataset_make(out, transitions, &args));
+}
+
+/// `lodac dataset make` of `transitions` random-policy transitions of point_mass_risky into `out`,
+/// with `extra` arguments; its output, whether it succeeded or not.
+pub fn random_dataset_make(out: &std::path::Path, transitions: u32, extra: &[&str]) -> Output {
+    let transitions = transitions.to_string();
     let mut args = vec![
         "dataset",
         "make",
@@ -90,13 +98,11 @@ pub fn make_random_dataset_with(
         "random",
         "--transitions",
         &transitions,
-        "--reference-episodes",
-        &reference_episodes,
         "--out",
         out.to_str().expect("utf8"),
     ];
     args.extend(extra);
-    ok(lodac(&args));
+    lodac(&args)
 }
 
 /// Rewrite the `config.toml` of a run as lodac wrote it before LOMPO's batch keys were renamed
