@@ -421,17 +421,24 @@ fn attempt(
             return Ending::Finished(child.wait_with_output().expect("output"));
         }
         if let Some((pattern, skip)) = at_write {
-            let (candidates, matched): (Vec<PathBuf>, fn(&Path, &str) -> bool) =
-                if pattern == DATASET_TARGET {
-                    (files(runs), |p, _| in_partial_dataset(p))
-                } else {
-                    (temporaries(runs), |p, pattern| {
+            // The dataset target: any file in a `.partial-` folder; the others: a temporary
+            // whose name holds the pattern.
+            let candidates: Vec<PathBuf> = if pattern == DATASET_TARGET {
+                files(runs)
+                    .into_iter()
+                    .filter(|p| in_partial_dataset(p))
+                    .collect()
+            } else {
+                temporaries(runs)
+                    .into_iter()
+                    .filter(|p| {
                         let name = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
                         name.contains(pattern)
                     })
-                };
+                    .collect()
+            };
             for p in candidates {
-                if matched(&p, pattern) && seen.insert(p.clone()) && seen.len() > skip {
+                if seen.insert(p.clone()) && seen.len() > skip {
                     kill(child);
                     return Ending::AtWrite(p);
                 }
