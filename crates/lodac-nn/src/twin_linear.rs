@@ -10,13 +10,13 @@
 //!
 //! The arithmetic is burn's, operation for operation, so the results are the same bits (checked in
 //! `tests/it/twin_linear.rs`): the same `gemm::gemm` call per critic, on the operands read in place
-//! with their own strides (`flex_util::MatrixView`: the `gemm` crate picks its kernels by the strides, so a
-//! contiguous copy of a transposed input can round differently), and the same choice of threading
-//! as burn-flex's batched matmul; the bias added after the product; the
-//! gradients `dx = dy W^T`, `dW = x^T dy` as burn's matmul backward computes them, and `db` (and,
-//! for a shared input, `dx` over the two critics) reduced by burn's own `sum_dim`, as its broadcast
-//! and `expand` backward passes do. Implemented on burn's CPU backend; [`twin_linear`] falls back to
-//! the composed ops on any other backend.
+//! with their own strides (`flex_util::MatrixView`: the `gemm` crate picks its kernels by the
+//! strides, so a contiguous copy of a transposed input can round differently), and the same choice
+//! of threading as burn-flex's batched matmul; the bias added after the product; the gradients
+//! `dx = dy W^T`, `dW = x^T dy` as burn's matmul backward computes them, and `db` (and, for a shared
+//! input, `dx` over the two critics) reduced by burn's own `sum_dim`, as its broadcast and `expand`
+//! backward passes do. Implemented on burn's CPU backend; [`twin_linear`] falls back to the composed
+//! ops on any other backend.
 
 use burn::backend::autodiff::Autodiff;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
