@@ -178,10 +178,10 @@ fn unfinished(root: &Path) -> Vec<PathBuf> {
         .collect()
 }
 
-/// Whether `path` lies in a dataset's unfinished `{dest}.partial-{pid}` folder.
+/// Whether `path` lies in a dataset's unfinished `{dest}.partial-{pid}` folder (the loader's own
+/// test of a folder, `lodac_data::is_partial`, on each folder above it).
 fn in_partial_dataset(path: &Path) -> bool {
-    path.components()
-        .any(|c| c.as_os_str().to_string_lossy().contains(DATASET_TARGET))
+    path.ancestors().skip(1).any(lodac_data::is_partial)
 }
 
 /// The files the comparison reads, by relative path: what a later stage, a resume or a user reads.

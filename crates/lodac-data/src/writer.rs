@@ -27,11 +27,16 @@ pub fn write_episode(dir: &Path, index: usize, episode: &Episode) -> Result<Path
 
 /// The temporary folder used while `dest` is generated: `{dest}.partial-{pid}`.
 pub fn partial_dir(dest: &Path) -> PathBuf {
+    dest.with_file_name(format!("{}{}", partial_prefix(dest), std::process::id()))
+}
+
+/// The name of `dest`'s temporary folders up to the process id: `{dest's name}.partial-`.
+fn partial_prefix(dest: &Path) -> String {
     let name = dest
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| "dataset".into());
-    dest.with_file_name(format!("{name}.partial-{}", std::process::id()))
+    format!("{name}.partial-")
 }
 
 /// Remove the temporary folders (`{dest}.partial-{pid}`, any pid) that killed generations of `dest`
@@ -39,15 +44,13 @@ pub fn partial_dir(dest: &Path) -> PathBuf {
 /// holds (`lodac dataset make`, the pipeline's dataset stage): then no live writer owns one of them.
 /// A folder whose name merely starts alike (`{dest}.partial-x`) is left alone.
 pub fn remove_stale_partials(dest: &Path) -> Result<Vec<PathBuf>, DataError> {
-    let (Some(parent), Some(name)) = (dest.parent(), dest.file_name()) else {
-        return Ok(Vec::new());
+    // The folder `partial_dir` puts them in.
+    let ours = partial_dir(dest);
+    let parent = match ours.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
     };
-    let parent = if parent.as_os_str().is_empty() {
-        Path::new(".")
-    } else {
-        parent
-    };
-    let prefix = format!("{}.partial-", name.to_string_lossy());
+    let prefix = partial_prefix(dest);
     let entries = match fs::read_dir(parent) {
         Ok(entries) => entries,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),

@@ -51,7 +51,6 @@ impl<'a> MatrixView<'a> {
         assert_eq!(t.dtype(), DType::F32, "fused CPU kernels: f32 tensors only");
         let layout = t.layout();
         let strides = layout.strides();
-        let dims = layout.shape().to_vec();
         if strides.iter().any(|&s| s < 0) {
             return None;
         }
@@ -60,7 +59,7 @@ impl<'a> MatrixView<'a> {
         let batch = match rank {
             2 => 0,
             // A batch of one, or a broadcast one, is read at offset 0 for every matrix.
-            3 if dims[0] > 1 => stride(0),
+            3 if layout.shape()[0] > 1 => stride(0),
             3 => 0,
             _ => panic!("MatrixView: rank {rank}, expected 2 or 3"),
         };
