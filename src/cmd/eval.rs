@@ -152,27 +152,21 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
 /// Evaluate an agent run and write `eval/` in it; returns the report.
 pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
     anyhow::ensure!(args.episodes >= 1, "--episodes must be >= 1");
-    let LoadedAgent {
-        inputs,
-        config,
-        trained,
-        manifest,
-        agent,
-        device,
-    } = load_agent(&args.run)?;
-    let model = &trained.model;
-    let reference = manifest.as_ref().and_then(|m| m.reference_returns.pair());
+    let loaded = load_agent(&args.run)?;
+    let (config, manifest, device) = (&loaded.config, loaded.manifest.as_ref(), &loaded.device);
+    let model = &loaded.trained.model;
+    let reference = manifest.and_then(|m| m.reference_returns.pair());
     let out = args.run.join("eval");
     // One evaluator per agent at a time; the lock also clears what a killed one left half-written.
     let _lock = lodac_log::run_dir::lock_folder(&out)?;
     let eval_seeds = SeedTree::new(args.seed).child("eval");
     let env = |stochastic: bool| {
-        let mut env = dataset_env(&config, manifest.as_ref(), stochastic);
+        let mut env = dataset_env(config, manifest, stochastic);
         env.stochastic_reward.seed = eval_seeds.child("penalty").seed_u64();
         env
     };
     let (deterministic, stochastic) = (env(false), env(true));
-    let mut policy = |feat: &[f32], n: usize| agent.mean_action(feat, n);
+    let mut policy = |feat: &[f32], n: usize| loaded.agent.mean_action(feat, n);
     // One pass serves both rewards: App. B's reward changes nothing the policy sees, so the
     // deterministic reward's episodes are this pass's with the task's own reward
     // (`EvalEpisode::without_reward_wrapper`, equal to a pass of their own: tested).
@@ -182,7 +176,7 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         &eval_seeds,
         args.episodes,
         &mut policy,
-        &device,
+        device,
     )?;
     let clean: Vec<EvalEpisode> = episodes
         .iter()
@@ -206,8 +200,8 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         });
     }
     let report = EvalReport {
-        algo: inputs.algo.name().into(),
-        task: manifest.map_or(config.env.task.clone(), |m| m.task),
+        algo: loaded.inputs.algo.name().into(),
+        task: manifest.map_or(config.env.task.clone(), |m| m.task.clone()),
         reference,
         results,
     };

@@ -18,7 +18,7 @@ use lodac_nn::{Tensor, TensorData};
 use serde::Serialize;
 
 use crate::cmd::agent::{dataset_env, dataset_is_stochastic};
-use crate::cmd::eval::{LoadedAgent, load_agent};
+use crate::cmd::eval::load_agent;
 use crate::cmd::world_model::{TrainedWorldModel, load_with_dataset};
 
 /// `lodac probe ...`
@@ -407,19 +407,13 @@ fn agent_reward(args: &AgentRewardArgs) -> anyhow::Result<()> {
         args.episodes >= 1 && args.horizon >= 1,
         "--episodes and --horizon must be >= 1"
     );
-    let LoadedAgent {
-        inputs,
-        config,
-        trained,
-        manifest,
-        agent,
-        device,
-    } = load_agent(&args.run)?;
-    let model = &trained.model;
+    let loaded = load_agent(&args.run)?;
+    let (agent, device) = (&loaded.agent, &loaded.device);
+    let model = &loaded.trained.model;
     let (d, s) = (model.rssm.deter_size(), model.rssm.stoch_size());
     let (f, a) = (d + s, model.rssm.action_size());
     let probe_seeds = SeedTree::new(args.seed).child("probe");
-    let env = dataset_env(&config, manifest.as_ref(), false);
+    let env = dataset_env(&loaded.config, loaded.manifest.as_ref(), false);
     // Every call's features, [N, F] per call: episode i's row t is call t while it runs.
     let mut calls: Vec<Vec<f32>> = Vec::new();
     let mut policy = |feat: &[f32], n: usize| {
@@ -432,7 +426,7 @@ fn agent_reward(args: &AgentRewardArgs) -> anyhow::Result<()> {
         &probe_seeds,
         args.episodes,
         &mut policy,
-        &device,
+        device,
     )?;
     let n = episodes.len();
     let row = |call: usize, i: usize| &calls[call][i * f..(i + 1) * f];
@@ -447,7 +441,7 @@ fn agent_reward(args: &AgentRewardArgs) -> anyhow::Result<()> {
         if feats.is_empty() {
             continue;
         }
-        let pred = reward_means(model, &feats, f, &device);
+        let pred = reward_means(model, &feats, f, device);
         for (c, p) in pred.iter().enumerate() {
             posterior.add(f64::from(*p), f64::from(e.rewards_clean[c]));
         }
@@ -476,20 +470,17 @@ fn agent_reward(args: &AgentRewardArgs) -> anyhow::Result<()> {
         let mut rng = probe_seeds.child("imagine").rng();
         let rollout = imagine(
             model,
-            Tensor::from_data(TensorData::new(deter, [m, d]), &device),
-            Tensor::from_data(TensorData::new(stoch, [m, s]), &device),
+            Tensor::from_data(TensorData::new(deter, [m, d]), device),
+            Tensor::from_data(TensorData::new(stoch, [m, s]), device),
             args.horizon,
             |_, feat: Tensor<2>| {
                 let host = feat.into_data().try_into_vec::<f32>().unwrap_or_default();
-                Tensor::from_data(
-                    TensorData::new(agent.mean_action(&host, m), [m, a]),
-                    &device,
-                )
+                Tensor::from_data(TensorData::new(agent.mean_action(&host, m), [m, a]), device)
             },
             &mut rng,
         );
         for k in 1..=args.horizon {
-            let pred = reward_means(model, &rollout.feat[k * m * f..(k + 1) * m * f], f, &device);
+            let pred = reward_means(model, &rollout.feat[k * m * f..(k + 1) * m * f], f, device);
             for (j, &(i, t)) in chunk.iter().enumerate() {
                 imagined[k - 1].add(
                     f64::from(pred[j]),
@@ -516,7 +507,7 @@ fn agent_reward(args: &AgentRewardArgs) -> anyhow::Result<()> {
     let returns: Vec<f64> = episodes.iter().map(|e| e.ret_clean).collect();
     let mean_return = returns.iter().sum::<f64>() / n.max(1) as f64;
     let report = serde_json::json!({
-        "run": args.run, "algo": inputs.algo.name(), "episodes": n, "seed": args.seed,
+        "run": args.run, "algo": loaded.inputs.algo.name(), "episodes": n, "seed": args.seed,
         "mean_return": mean_return, "returns": returns,
         "lengths": episodes.iter().map(|e| e.length).collect::<Vec<_>>(), "table": table,
     });
@@ -524,7 +515,7 @@ fn agent_reward(args: &AgentRewardArgs) -> anyhow::Result<()> {
     outln!(
         "model reward vs true reward along {n} evaluation episodes of {} (deterministic reward, mean \
          return {mean_return:.1})",
-        inputs.algo.name()
+        loaded.inputs.algo.name()
     );
     outln!(
         "  {:>12} {:>7} {:>10} {:>10} {:>8} {:>7}",
