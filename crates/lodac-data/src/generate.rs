@@ -10,7 +10,7 @@
 //! recorded once per transition.
 
 use lodac_core::SeedTree;
-use lodac_core::env::{Env, EnvError, Observation};
+use lodac_core::env::{Env, EnvError, Observation, ObservationSpec};
 use rayon::prelude::*;
 
 use crate::episode::Episode;
@@ -177,14 +177,7 @@ pub fn rerender_episode(env: &mut dyn Env, rec: &RecordedEpisode) -> Result<Epis
         Ok(obs)
     };
     let obs = restore(0)?;
-    let mut episode = Episode::start(
-        spec.height,
-        spec.width,
-        action_dim,
-        &obs.image,
-        Some(&obs.state),
-        Some(&rec.physics_states[0]),
-    );
+    let mut episode = start_episode(&spec, action_dim, &obs, &rec.physics_states[0]);
     for (k, action) in rec.actions.iter().enumerate() {
         if action.len() != action_dim {
             return Err(bad(format!(
@@ -248,6 +241,25 @@ where
     Ok(episodes)
 }
 
+/// An episode whose first row is `obs`, with its state and the physics state `physics`: both the
+/// rollouts and the re-rendered recordings store them.
+fn start_episode(
+    spec: &ObservationSpec,
+    action_dim: usize,
+    obs: &Observation,
+    physics: &[f64],
+) -> Episode {
+    let (image, state) = (&obs.image, Some(obs.state.as_slice()));
+    Episode::start(
+        spec.height,
+        spec.width,
+        action_dim,
+        image,
+        state,
+        Some(physics),
+    )
+}
+
 /// One episode from `reset(seed)` to the end (terminal or truncated).
 fn rollout<E>(make_env: &E, mut policy: Policy, seed: u64) -> Result<Episode, DataError>
 where
@@ -259,14 +271,7 @@ where
     let action_dim = env.action_spec().dim;
     let mut obs = env.reset(seed).map_err(env_error)?;
     let physics = env.physics_state();
-    let mut episode = Episode::start(
-        spec.height,
-        spec.width,
-        action_dim,
-        &obs.image,
-        Some(&obs.state),
-        Some(&physics),
-    );
+    let mut episode = start_episode(&spec, action_dim, &obs, &physics);
     loop {
         let action = policy(&obs);
         let step = env.step(&action).map_err(env_error)?;
