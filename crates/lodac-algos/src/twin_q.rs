@@ -56,11 +56,10 @@ impl SoftActorCriticNets {
             sizes.critic_hidden.to_vec(),
         )
         .init(device);
-        let target_critic = target_network(&critic);
         Self {
-            actor,
+            target_critic: target_network(&critic),
             critic,
-            target_critic,
+            actor,
             temperature: LogScalar::new(initial_alpha, device),
         }
     }
