@@ -6,9 +6,7 @@
 
 use divan::Bencher;
 use divan::counter::ItemsCount;
-use lodac_envs::{
-    EnvConfig, RunOptions, make, random_policy, run_episodes_serial, run_episodes_with,
-};
+use lodac_envs::{EnvConfig, RunOptions, make, random_policy, run_episodes_with};
 
 const TASKS: [&str; 2] = ["point_mass_risky", "cartpole_swingup"];
 
@@ -63,39 +61,36 @@ fn episodes_config(task: &str) -> EnvConfig {
 /// 16 episodes of 100 steps with a random policy, over rayon's pool (all cores).
 #[divan::bench(args = TASKS, sample_count = 20)]
 fn episodes_vectorised(bencher: Bencher, task: &str) {
-    let config = episodes_config(task);
-    let seeds: Vec<u64> = (0..EPISODES as u64).collect();
-    let dim = lodac_envs::task_info(task).expect("task").action_dim;
-    bencher
-        .counter(ItemsCount::new(EPISODES * EPISODE_STEPS as usize))
-        .bench(|| {
-            run_episodes_with(
-                &config,
-                &seeds,
-                |s| random_policy(dim, s),
-                RunOptions::default(),
-            )
-            .expect("run")
-        });
+    episodes(bencher, task, None);
 }
 
-/// The same 16 episodes serially on one thread.
+/// The same 16 episodes on a one-thread pool: the serial baseline of the parallel runner.
 #[divan::bench(args = TASKS, sample_count = 20)]
 fn episodes_serial(bencher: Bencher, task: &str) {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("a one-thread pool");
+    episodes(bencher, task, Some(&pool));
+}
+
+/// The 16 episodes of [`episodes_vectorised`], in `pool` if one is given.
+fn episodes(bencher: Bencher, task: &str, pool: Option<&rayon::ThreadPool>) {
     let config = episodes_config(task);
     let seeds: Vec<u64> = (0..EPISODES as u64).collect();
     let dim = lodac_envs::task_info(task).expect("task").action_dim;
+    let run = || {
+        run_episodes_with(
+            &config,
+            &seeds,
+            |s| random_policy(dim, s),
+            RunOptions::default(),
+        )
+        .expect("run")
+    };
     bencher
         .counter(ItemsCount::new(EPISODES * EPISODE_STEPS as usize))
-        .bench(|| {
-            run_episodes_serial(
-                &config,
-                &seeds,
-                |s| random_policy(dim, s),
-                RunOptions::default(),
-            )
-            .expect("run")
-        });
+        .bench(|| pool.map_or_else(run, |p| p.install(run)));
 }
 
 /// `walker_walk` (feature `mujoco`): physics-only agent steps (2 control steps of 10 `mj_step`s each),

@@ -41,7 +41,7 @@ pub use registry::{
 };
 pub use runner::{
     EpisodeResult, RunOptions, Trajectory, episode_seeds, random_policy, run_episode, run_episodes,
-    run_episodes_serial, run_episodes_with,
+    run_episodes_with,
 };
 pub use tolerance::{Sigmoid, tolerance};
 pub use wrappers::{ActionRepeat, StochasticReward, StochasticRewardParams, TimeLimit};

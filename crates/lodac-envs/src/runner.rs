@@ -145,27 +145,6 @@ where
         .collect()
 }
 
-/// Serial reference of [`run_episodes_with`] (same results, one thread).
-pub fn run_episodes_serial<F, Q>(
-    config: &EnvConfig,
-    seeds: &[u64],
-    make_policy: F,
-    options: RunOptions,
-) -> Result<Vec<EpisodeResult>, EnvError>
-where
-    F: Fn(u64) -> Q,
-    Q: FnMut(&Observation) -> Vec<f32>,
-{
-    let mut env = make(&config.task, config)?;
-    seeds
-        .iter()
-        .map(|&seed| {
-            let mut policy = make_policy(seed);
-            run_episode(env.as_mut(), seed, &mut policy, options)
-        })
-        .collect()
-}
-
 /// A uniform random policy on `[-1, 1]^dim` with its own stream
 /// `SeedTree::new(seed).child("random_policy")`.
 pub fn random_policy(dim: usize, seed: u64) -> impl FnMut(&Observation) -> Vec<f32> + Send {
@@ -201,8 +180,13 @@ mod tests {
             record: true,
             max_steps: 0,
         };
-        let serial =
-            run_episodes_serial(&config, &seeds, |s| random_policy(1, s), options).expect("serial");
+        // The serial reference reuses one environment, so a reset that forgets state shows here.
+        let mut env = make(&config.task, &config).expect("env");
+        let serial: Vec<EpisodeResult> = seeds
+            .iter()
+            .map(|&s| run_episode(env.as_mut(), s, &mut random_policy(1, s), options))
+            .collect::<Result<_, _>>()
+            .expect("serial");
         let parallel =
             run_episodes_with(&config, &seeds, |s| random_policy(1, s), options).expect("parallel");
         assert_eq!(serial, parallel);
