@@ -290,20 +290,39 @@ fn group_planes(g: &ConvGeometry, dy_g: &[f32], ld: usize) -> Vec<f32> {
 /// Convolution forward: `y [N, Co, Ho, Wo] = W cols + b` from `x [N, C, H, W]`,
 /// `weight [Co, C, k, k]` and `bias [Co]` (or none).
 pub fn conv_forward(g: &ConvGeometry, x: &[f32], weight: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
-    let (ckk, gs) = (g.ckk(), group_size(g));
-    let out_sample = g.co * g.out_plane();
+    let gs = group_size(g);
     let par = inner_parallelism(g.n.div_ceil(gs));
-    let mut y = vec![0.0; g.n * out_sample];
-    y.par_chunks_mut((gs * out_sample).max(1))
+    let mut y = vec![0.0; g.n * g.co * g.out_plane()];
+    y.par_chunks_mut((gs * g.co * g.out_plane()).max(1))
         .zip(x.par_chunks((gs * g.in_sample()).max(1)))
         .for_each(|(y_g, x_g)| {
             let (cols, ld) = group_im2col(g, x_g);
-            let mut out = vec![0.0; g.co * ld];
-            let dims = (g.co, ld, ckk);
-            gemm_strided(dims, &mut out, weight, (ckk, 1), &cols, (ld, 1), par);
-            scatter_planes(&out, g.co, g.out_plane(), bias, y_g);
+            forward_group(g, weight, bias, (&cols, ld), par, y_g);
         });
     y
+}
+
+/// One group's `y_g [G, Co, Ho, Wo] = W cols + b` from its im2col matrix `cols [C k k, ld]`.
+fn forward_group(
+    g: &ConvGeometry,
+    weight: &[f32],
+    bias: Option<&[f32]>,
+    (cols, ld): (&[f32], usize),
+    par: gemm::Parallelism,
+    y_g: &mut [f32],
+) {
+    let ckk = g.ckk();
+    let mut out = vec![0.0; g.co * ld];
+    gemm_strided(
+        (g.co, ld, ckk),
+        &mut out,
+        weight,
+        (ckk, 1),
+        cols,
+        (ld, 1),
+        par,
+    );
+    scatter_planes(&out, g.co, g.out_plane(), bias, y_g);
 }
 
 /// Convolution input gradient: `dx [N, C, H, W] = col2im(W^T dy)` from `dy [N, Co, Ho, Wo]` and
@@ -331,35 +350,81 @@ pub fn conv_input_grad(g: &ConvGeometry, dy: &[f32], weight: &[f32]) -> Vec<f32>
 /// Convolution weight gradient: `dW [Co, C, k, k] = sum_groups dy_g cols_g^T` from
 /// `x [N, C, H, W]` and `dy [N, Co, Ho, Wo]`, the groups' partial sums added in order.
 pub fn conv_weight_grad(g: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
-    let (ckk, gs) = (g.ckk(), group_size(g));
+    let gs = group_size(g);
     let par = inner_parallelism(g.n.div_ceil(gs));
     let partials: Vec<Vec<f32>> = x
         .par_chunks((gs * g.in_sample()).max(1))
         .zip(dy.par_chunks((gs * g.co * g.out_plane()).max(1)))
         .map(|(x_g, dy_g)| {
             let (cols, ld) = group_im2col(g, x_g);
-            let dy_mat = group_planes(g, dy_g, ld);
-            let mut dw = vec![0.0; g.co * ckk];
-            // cols^T [G P, C k k]: element (i, j) is cols[j * ld + i].
-            gemm_strided(
-                (g.co, ckk, ld),
-                &mut dw,
-                &dy_mat,
-                (ld, 1),
-                &cols,
-                (1, ld),
-                par,
-            );
-            dw
+            weight_grad_group(g, (&cols, ld), dy_g, par)
         })
         .collect();
+    sum_in_order(&partials, g.co * g.ckk())
+}
+
+/// [`conv_forward`] without bias and [`conv_weight_grad`] of the same `x` in one pass, sharing each
+/// group's im2col: `(y = W cols(x), dW = sum_groups dy_g cols_g(x)^T)`, where `dy [N, Co, Ho, Wo]`
+/// is any array of `y`'s shape. The backward pass of a transposed convolution is this pair with `x`
+/// its output gradient (its input gradient is the convolution's forward, its weight gradient the
+/// convolution's weight gradient with input and gradient swapped), so the decoder's im2col
+/// matrices, the largest of the world-model step, are built once instead of twice. Both results
+/// equal the two functions' bit for bit (the same groups, products and order of sums).
+pub fn conv_forward_and_weight_grad(
+    g: &ConvGeometry,
+    x: &[f32],
+    weight: &[f32],
+    dy: &[f32],
+) -> (Vec<f32>, Vec<f32>) {
+    let gs = group_size(g);
+    let out_group = (gs * g.co * g.out_plane()).max(1);
+    let par = inner_parallelism(g.n.div_ceil(gs));
+    let mut y = vec![0.0; g.n * g.co * g.out_plane()];
+    let partials: Vec<Vec<f32>> = y
+        .par_chunks_mut(out_group)
+        .zip(x.par_chunks((gs * g.in_sample()).max(1)))
+        .zip(dy.par_chunks(out_group))
+        .map(|((y_g, x_g), dy_g)| {
+            let (cols, ld) = group_im2col(g, x_g);
+            forward_group(g, weight, None, (&cols, ld), par, y_g);
+            weight_grad_group(g, (&cols, ld), dy_g, par)
+        })
+        .collect();
+    (y, sum_in_order(&partials, g.co * g.ckk()))
+}
+
+/// One group's term of the weight gradient, `dy_g cols_g^T [Co, C k k]`.
+fn weight_grad_group(
+    g: &ConvGeometry,
+    (cols, ld): (&[f32], usize),
+    dy_g: &[f32],
+    par: gemm::Parallelism,
+) -> Vec<f32> {
+    let ckk = g.ckk();
+    let dy_mat = group_planes(g, dy_g, ld);
     let mut dw = vec![0.0; g.co * ckk];
-    for p in &partials {
-        for (d, v) in dw.iter_mut().zip(p) {
+    // cols^T [G P, C k k]: element (i, j) is cols[j * ld + i].
+    gemm_strided(
+        (g.co, ckk, ld),
+        &mut dw,
+        &dy_mat,
+        (ld, 1),
+        cols,
+        (1, ld),
+        par,
+    );
+    dw
+}
+
+/// The element-wise sum of `partials` (each `len` long), added in their order.
+fn sum_in_order(partials: &[Vec<f32>], len: usize) -> Vec<f32> {
+    let mut sum = vec![0.0; len];
+    for p in partials {
+        for (d, v) in sum.iter_mut().zip(p) {
             *d += v;
         }
     }
-    dw
+    sum
 }
 
 impl ConvGeometry {
@@ -433,6 +498,22 @@ fn flex_conv_weight_grad(
     )
 }
 
+fn flex_conv_transposed_grads(
+    dy: FloatTensor<Flex>,
+    x: FloatTensor<Flex>,
+    weight: FloatTensor<Flex>,
+    stride: usize,
+) -> (FloatTensor<Flex>, FloatTensor<Flex>) {
+    let [cin, cout, k, _] = weight.shape().dims::<4>();
+    let g = ConvGeometry::of(dy.shape().dims::<4>(), cin, k, stride).checked_against(&x);
+    let (dy, x, weight) = (contiguous(dy), contiguous(x), contiguous(weight));
+    let (dx, dw) = conv_forward_and_weight_grad(&g, values(&dy), values(&weight), values(&x));
+    (
+        flex(dx, [g.n, cin, g.ho(), g.wo()]),
+        flex(dw, [cin, cout, k, k]),
+    )
+}
+
 /// GEMM convolutions as a burn backend extension: implemented on burn's CPU backend (`Flex`) and,
 /// with their backward pass, under autodiff.
 #[backend_extension(Flex, Autodiff)]
@@ -466,6 +547,17 @@ pub trait GemmConvBackend: Backend {
         kernel: usize,
         stride: usize,
     ) -> FloatTensor<Self>;
+
+    /// Input and weight gradients of the transposed [`gemm_conv2d`](Self::gemm_conv2d) of
+    /// `x [N, Cin, h, w]` by `weight [Cin, Cout, k, k]`, from its output gradient
+    /// `dy [N, Cout, H, W]`: `(dx [N, Cin, h, w], dweight [Cin, Cout, k, k])`, sharing one im2col
+    /// of `dy` ([`conv_forward_and_weight_grad`]). Not differentiable.
+    fn gemm_conv2d_transposed_grads(
+        dy: FloatTensor<Self>,
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        stride: usize,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>);
 }
 
 impl GemmConvBackend for Flex {
@@ -505,6 +597,15 @@ impl GemmConvBackend for Flex {
     ) -> FloatTensor<Self> {
         flex_conv_weight_grad(x, dy, kernel, stride)
     }
+
+    fn gemm_conv2d_transposed_grads(
+        dy: FloatTensor<Self>,
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        stride: usize,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>) {
+        flex_conv_transposed_grads(dy, x, weight, stride)
+    }
 }
 
 /// The backward pass of both GEMM convolutions. State: the checkpointed `x` and `weight`, and the
@@ -533,23 +634,33 @@ impl<B: Backend + GemmConvBackend> Backward<B, 3> for GemmConvBackward {
         let [w0, w1, k, _] = w.shape().dims::<4>();
         // A convolution's weight is [Co, C, k, k]; a transposed one's is [Cin, Cout, k, k] and it is
         // the input gradient of the convolution with that weight: its input gradient is that
-        // convolution's forward, and its weight gradient swaps the roles of x and dy.
-        if let Some(node) = node_x {
-            let dx = if self.transposed {
-                let zero = B::float_zeros([w0].into(), &w.device(), w.dtype().into());
-                B::gemm_conv2d(grad.clone(), w.clone(), zero, stride, false)
-            } else {
-                B::gemm_conv2d_input_grad(grad.clone(), w.clone(), stride, h, wd)
-            };
-            grads.register::<B>(node.id, dx);
-        }
-        if let Some(node) = node_w {
-            let dw = if self.transposed {
-                B::gemm_conv2d_weight_grad(grad.clone(), x.clone(), k, stride)
-            } else {
-                B::gemm_conv2d_weight_grad(x.clone(), grad.clone(), k, stride)
-            };
-            grads.register::<B>(node.id, dw);
+        // convolution's forward, and its weight gradient swaps the roles of x and dy. When both
+        // are wanted, they share the im2col of `grad`.
+        match (&node_x, &node_w) {
+            (Some(nx), Some(nw)) if self.transposed => {
+                let (dx, dw) = B::gemm_conv2d_transposed_grads(grad.clone(), x, w, stride);
+                grads.register::<B>(nx.id, dx);
+                grads.register::<B>(nw.id, dw);
+            }
+            _ => {
+                if let Some(node) = &node_x {
+                    let dx = if self.transposed {
+                        let zero = B::float_zeros([w0].into(), &w.device(), w.dtype().into());
+                        B::gemm_conv2d(grad.clone(), w.clone(), zero, stride, false)
+                    } else {
+                        B::gemm_conv2d_input_grad(grad.clone(), w.clone(), stride, h, wd)
+                    };
+                    grads.register::<B>(node.id, dx);
+                }
+                if let Some(node) = &node_w {
+                    let dw = if self.transposed {
+                        B::gemm_conv2d_weight_grad(grad.clone(), x, k, stride)
+                    } else {
+                        B::gemm_conv2d_weight_grad(x, grad.clone(), k, stride)
+                    };
+                    grads.register::<B>(node.id, dw);
+                }
+            }
         }
         if let Some(node) = node_b {
             let channels = if self.transposed { w1 } else { w0 };
@@ -595,6 +706,21 @@ impl<B: Backend + GemmConvBackend, C: CheckpointStrategy> GemmConvBackend for Au
         let out =
             B::gemm_conv2d_weight_grad(x.into_primitive(), dy.into_primitive(), kernel, stride);
         FloatTensor::<Self>::new(out)
+    }
+
+    fn gemm_conv2d_transposed_grads(
+        dy: FloatTensor<Self>,
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        stride: usize,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>) {
+        let (dx, dw) = B::gemm_conv2d_transposed_grads(
+            dy.into_primitive(),
+            x.into_primitive(),
+            weight.into_primitive(),
+            stride,
+        );
+        (FloatTensor::<Self>::new(dx), FloatTensor::<Self>::new(dw))
     }
 }
 

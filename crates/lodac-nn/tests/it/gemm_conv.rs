@@ -4,7 +4,10 @@
 
 use lodac_nn::burn::nn::PaddingConfig2d;
 use lodac_nn::burn::nn::conv::{Conv2dConfig, ConvTranspose2dConfig};
-use lodac_nn::gemm_conv::{applies_on, conv_transpose2d, conv2d};
+use lodac_nn::gemm_conv::{
+    ConvGeometry, applies_on, conv_forward, conv_forward_and_weight_grad, conv_transpose2d,
+    conv_weight_grad, conv2d,
+};
 use lodac_nn::{Distribution, Tensor, default_device, seed};
 
 fn max_rel_diff(a: Tensor<4>, b: Tensor<4>) -> f32 {
@@ -179,4 +182,79 @@ fn gemm_conv_without_autodiff_matches_burn() {
     let x = Tensor::<4>::random([2, 3, 12, 12], Distribution::Normal(0.0, 1.0), &device);
     let diff = max_rel_diff(conv2d(&conv, x.clone()), conv.forward(x));
     assert!(diff < 1e-5, "forward differs by {diff}");
+}
+
+/// Values in [-1, 1) from a fixed integer hash (no generator, so no lock).
+fn hashed(n: usize, salt: u32) -> Vec<f32> {
+    (0..n as u32)
+        .map(|i| {
+            let h = (i ^ salt).wrapping_mul(2_654_435_761).rotate_left(13) ^ salt;
+            (h % 20_000) as f32 / 10_000.0 - 1.0
+        })
+        .collect()
+}
+
+#[test]
+fn the_shared_im2col_pass_equals_the_forward_and_weight_gradient_bit_for_bit() {
+    // The backward pass of a transposed convolution runs the forward and the weight gradient of a
+    // convolution over the same input in one pass: the decoder's backward shapes at the `cpu`
+    // world model's 256 frames (two of them with samples grouped), the encoder's first layer and
+    // an odd case with a partial last group.
+    let cases = [
+        (256, 3, 64, 16, 6, 2),
+        (256, 16, 30, 32, 6, 2),
+        (256, 32, 13, 64, 5, 2),
+        (256, 64, 5, 512, 5, 2),
+        (256, 3, 64, 32, 4, 2),
+        (40, 2, 7, 3, 3, 2),
+    ];
+    for (n, c, h, co, k, s) in cases {
+        let g = ConvGeometry {
+            n,
+            c,
+            h,
+            w: h,
+            co,
+            k,
+            s,
+        };
+        let x = hashed(n * c * h * h, 1);
+        let weight = hashed(co * c * k * k, 2);
+        let dy = hashed(n * co * g.ho() * g.wo(), 3);
+        let (y, dw) = conv_forward_and_weight_grad(&g, &x, &weight, &dy);
+        let case = format!("case {n} {c} {h} {co} {k} {s}");
+        assert!(y == conv_forward(&g, &x, &weight, None), "forward, {case}");
+        assert!(
+            dw == conv_weight_grad(&g, &x, &dy),
+            "weight gradient, {case}"
+        );
+    }
+}
+
+#[test]
+fn a_transposed_convolution_of_an_untracked_input_gets_its_weight_gradient() {
+    // With `x` untracked the backward pass takes the separate weight-gradient path, not the
+    // shared one: it must still equal burn's.
+    let _rng = crate::common::rng_lock();
+    let device = default_device();
+    seed(&device, 9);
+    for (n, cin, h, cout, k, s) in DECONVS {
+        let deconv = ConvTranspose2dConfig::new([cin, cout], [k, k])
+            .with_stride([s, s])
+            .init(&device);
+        let x = Tensor::<4>::random([n, cin, h, h], Distribution::Normal(0.0, 1.0), &device);
+        let out = conv_transpose2d(&deconv, x.clone());
+        let reference = deconv.forward(x);
+        let weights = Tensor::<4>::random(out.dims(), Distribution::Normal(0.0, 1.0), &device);
+        let g = (out * weights.clone()).sum().backward();
+        let g_ref = (reference * weights).sum().backward();
+        let diff = max_rel_diff(
+            deconv.weight.val().grad(&g).expect("grad"),
+            deconv.weight.val().grad(&g_ref).expect("grad"),
+        );
+        assert!(
+            diff < 1e-5,
+            "weight gradient differs by {diff}, case {n} {cin} {h} {cout} {k} {s}"
+        );
+    }
 }
