@@ -6,7 +6,9 @@
 //! mostly the GEMMs and the im2col / col2im copies around them.
 
 use divan::Bencher;
-use lodac_nn::gemm_conv::{ConvGeometry, conv_forward, conv_input_grad, conv_weight_grad};
+use lodac_nn::gemm_conv::{
+    ConvGeometry, conv_forward, conv_forward_and_weight_grad, conv_input_grad, conv_weight_grad,
+};
 
 fn main() {
     divan::main();
@@ -81,4 +83,29 @@ fn weight_grad(bencher: Bencher, name: &str) {
     let g = geometry(name);
     let (x, _, dy) = operands(&g);
     bencher.bench_local(|| conv_weight_grad(&g, &x, &dy));
+}
+
+/// The decoder's layers, whose backward passes are [`conv_forward_and_weight_grad`]'s pair.
+const DECODER: [&str; 4] = ["dec1", "dec2", "dec3", "dec4"];
+
+/// A transposed convolution's input and weight gradients as two passes, each with its own im2col
+/// of the output gradient (the backward pass before session 24).
+#[divan::bench(args = DECODER, sample_count = 10, sample_size = 1)]
+fn transposed_backward_separate(bencher: Bencher, name: &str) {
+    let g = geometry(name);
+    let (x, w, dy) = operands(&g);
+    bencher.bench_local(|| {
+        (
+            conv_forward(&g, &x, &w, None),
+            conv_weight_grad(&g, &x, &dy),
+        )
+    });
+}
+
+/// The same two gradients in one pass that shares the im2col.
+#[divan::bench(args = DECODER, sample_count = 10, sample_size = 1)]
+fn transposed_backward_shared(bencher: Bencher, name: &str) {
+    let g = geometry(name);
+    let (x, w, dy) = operands(&g);
+    bencher.bench_local(|| conv_forward_and_weight_grad(&g, &x, &w, &dy));
 }
