@@ -195,6 +195,16 @@ const MIXED_NOISE_CORRELATION: f32 = 0.9;
 /// (the same std as the `U[-0.6, 0.6]` draw of one step).
 const MIXED_NOISE_INNOVATION: f32 = 0.26;
 
+/// Uniform random policies, episode `i`'s drawing from `seeds.index(i)`.
+fn random_policies(action_dim: usize, seeds: SeedTree) -> impl Fn(u64) -> Policy + Sync {
+    move |i| {
+        Box::new(lodac_envs::random_policy(
+            action_dim,
+            seeds.index(i).seed_u64(),
+        ))
+    }
+}
+
 /// One action of `actor` for `obs`, sampled from the tanh-Gaussian with host-side `noise` (`[1, A]`).
 fn sampled_action(
     actor: &TanhGaussianActor,
@@ -249,12 +259,7 @@ pub fn make_dataset(
             match policy {
                 GeneratorPolicy::Random => collect_episodes_with_progress(
                     make_env,
-                    |i| -> Policy {
-                        Box::new(lodac_envs::random_policy(
-                            action_dim,
-                            data_seeds.child("policy").index(i).seed_u64(),
-                        ))
-                    },
+                    random_policies(action_dim, data_seeds.child("policy")),
                     opts.transitions,
                     &data_seeds,
                     &mut |n| progress(&label, n as u64),
@@ -429,12 +434,7 @@ pub fn make_dataset(
     let action_dim = make_env()?.action_spec().dim;
     let random_return = mean_return(
         make_env,
-        |i| -> Policy {
-            Box::new(lodac_envs::random_policy(
-                action_dim,
-                reference.child("random_policy").index(i).seed_u64(),
-            ))
-        },
+        random_policies(action_dim, reference.child("random_policy")),
         opts.reference_episodes,
         &reference.child("random"),
     )?;
