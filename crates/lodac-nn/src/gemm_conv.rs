@@ -17,7 +17,8 @@
 //!
 //! A transposed convolution with weight `[Cin, Cout, k, k]` is the input gradient of the
 //! convolution with the same weight read as `[Co = Cin, C = Cout, k, k]`, so the same three kernels
-//! serve both. Only what the world model uses is supported: square kernels, one stride, no
+//! serve both; its backward pass is that convolution's forward and weight gradient over the same
+//! output gradient, run from one im2col ([`conv_forward_and_weight_grad`]). Only what the world model uses is supported: square kernels, one stride, no
 //! padding, no dilation, one group, f32; [`conv2d`] and [`conv_transpose2d`] fall back to burn's
 //! own operations for anything else, and on any backend but burn's CPU backend.
 //!
