@@ -13,7 +13,7 @@
 //! ```
 //!
 //! The backward recomputes `exp(x)` from the input, as burn's `exp` backward does. `exp` is
-//! [`exp_nonpositive`](crate::exp_kernel::exp_nonpositive), not libm's: a call to libm keeps the loop
+//! [`exp_nonpositive`], not libm's: a call to libm keeps the loop
 //! scalar, and in LOMPO's `cpu` update on an AVX2 CPU libm's `expf` and the ELU's element loops were 40%
 //! of the time (docs/performance.md, session 21). The loops are compiled for AVX2 and chosen at run
 //! time. So values and gradients equal the composed ops' to within 1 ulp of `exp` (`tests/it/elu.rs`:

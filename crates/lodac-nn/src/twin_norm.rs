@@ -19,7 +19,7 @@
 //! rows in order, so results do not depend on the number of threads. Values and gradients equal the
 //! composed burn ops within 1e-5 relative (2e-5 for the gradients; `tests/it/twin_norm.rs`), not bit
 //! for bit (other summation order, and the sigmoid's `exp` is
-//! [`exp_nonpositive`](crate::exp_kernel::exp_nonpositive), within 1 ulp of libm's). Implemented on
+//! [`exp_nonpositive`], within 1 ulp of libm's). Implemented on
 //! burn's CPU backend; [`twin_norm_act`] falls back to the composed ops on any other backend.
 
 use burn::backend::autodiff::Autodiff;
