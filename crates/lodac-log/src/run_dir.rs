@@ -3,7 +3,8 @@
 //! Layout of `runs/<name>/`:
 //! - `config.toml`: the fully resolved configuration (every key, not just the overrides);
 //! - `command.txt`: the command line that started the run (one line per start; resumes append);
-//! - `run.json`: lodac version, git commit and dirty flag of the binary's build, host, start time;
+//! - `run.json`: lodac version, git commit and dirty flag of the binary's build, host, CPU model and
+//!   its SIMD level ([`cpu_simd_level`]), start time;
 //! - `seeds.json`: the master seed and every seed-tree stream the run used;
 //! - `metrics.csv`, `metrics.jsonl`, `events.out.tfevents.*`: metrics (see [`crate::Metrics`]);
 //! - `checkpoints/`: checkpoints written atomically by the stages.
@@ -193,11 +194,17 @@ impl RunDir {
             _lock: lock,
         };
         dir.write("config.toml", config_toml)?;
+        let simd = cpu_simd_level();
+        if resumed {
+            warn_on_another_cpu_type(root, simd);
+        }
         let run = serde_json::json!({
             "version": build.version,
             "git_commit": build.git_commit,
             "git_dirty": build.git_dirty,
             "host": hostname(),
+            "cpu": cpu_model(),
+            "cpu_simd": simd,
             "started_at_unix": SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0),
             "resumed": resumed,
         });
@@ -388,6 +395,69 @@ fn differing_keys(a: &str, b: &str, renamed: &[Renamed]) -> Vec<String> {
     keys
 }
 
+/// The x86-64 micro-architecture level of this CPU (`x86-64-v4`: AVX-512 F, BW, CD, DQ and VL;
+/// `x86-64-v3`: AVX2, FMA, BMI1/2, F16C, LZCNT), or the architecture's name elsewhere. gemm and
+/// burn-flex's element-wise kernels pick their code by these levels at run time, and the levels give
+/// other last bits, so a run's numbers reproduce only on CPUs of its level
+/// (docs/reproducibility.md); `run.json` records it as `cpu_simd`.
+pub fn cpu_simd_level() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::is_x86_feature_detected as has;
+        if has!("avx512f")
+            && has!("avx512bw")
+            && has!("avx512cd")
+            && has!("avx512dq")
+            && has!("avx512vl")
+        {
+            return "x86-64-v4";
+        }
+        if has!("avx2")
+            && has!("fma")
+            && has!("bmi1")
+            && has!("bmi2")
+            && has!("f16c")
+            && has!("lzcnt")
+        {
+            return "x86-64-v3";
+        }
+    }
+    std::env::consts::ARCH
+}
+
+/// The CPU's model name from `/proc/cpuinfo`, or "unknown".
+fn cpu_model() -> String {
+    fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|info| {
+            info.lines().find_map(|l| {
+                l.strip_prefix("model name")?
+                    .split_once(':')
+                    .map(|(_, v)| v.trim().to_string())
+            })
+        })
+        .unwrap_or_else(|| "unknown".into())
+}
+
+/// A warning when a resumed run was last opened on a CPU of another [`cpu_simd_level`]: it goes on,
+/// but its numbers will not equal an uninterrupted run's.
+fn warn_on_another_cpu_type(root: &Path, simd: &str) {
+    if let Some(before) = recorded_cpu_simd(root).filter(|b| b != simd) {
+        tracing::warn!(
+            "{}: last run on a {before} CPU, resumed on a {simd} one: from here its numbers differ in \
+             their last bits from a run that stays on one CPU type (docs/reproducibility.md)",
+            root.display()
+        );
+    }
+}
+
+/// The `cpu_simd` of the run's `run.json`, if it has one (runs written before it was recorded do not).
+fn recorded_cpu_simd(root: &Path) -> Option<String> {
+    let text = fs::read_to_string(root.join("run.json")).ok()?;
+    let run: serde_json::Value = serde_json::from_str(&text).ok()?;
+    run.get("cpu_simd")?.as_str().map(str::to_string)
+}
+
 fn hostname() -> String {
     fs::read_to_string("/proc/sys/kernel/hostname")
         .map(|s| s.trim().to_string())
@@ -428,10 +498,43 @@ mod tests {
             serde_json::from_str(&fs::read_to_string(root.join("run.json")).expect("read"))
                 .expect("json");
         assert_eq!(run["git_commit"], "abc");
+        assert_eq!(run["cpu_simd"], cpu_simd_level());
+        assert_eq!(recorded_cpu_simd(&root).as_deref(), Some(cpu_simd_level()));
+        assert!(run["cpu"].as_str().is_some_and(|m| !m.is_empty()));
         drop(dir);
         let err = RunDir::open(&root, Reuse::Refuse, CONFIG, "lodac x", &build()).expect_err("no");
         assert!(matches!(err, RunDirError::NotEmpty(_)), "{err}");
         assert!(err.to_string().contains("--resume") && err.to_string().contains("--force"));
+    }
+
+    #[test]
+    fn the_simd_level_agrees_with_the_cpu_flags_the_kernel_reports() {
+        // An independent reading of the same facts: Linux's flag list for the first CPU.
+        let Some(flags) = fs::read_to_string("/proc/cpuinfo").ok().and_then(|info| {
+            info.lines().find_map(|l| {
+                l.strip_prefix("flags")?
+                    .split_once(':')
+                    .map(|(_, v)| v.to_string())
+            })
+        }) else {
+            assert_eq!(
+                cpu_simd_level(),
+                std::env::consts::ARCH,
+                "no /proc/cpuinfo flags"
+            );
+            return;
+        };
+        let has = |f: &str| flags.split_whitespace().any(|x| x == f);
+        let v4 = ["avx512f", "avx512bw", "avx512cd", "avx512dq", "avx512vl"];
+        let v3 = ["avx2", "fma", "bmi1", "bmi2", "f16c", "abm"];
+        let expected = if v4.iter().all(|f| has(f)) && v3.iter().all(|f| has(f)) {
+            "x86-64-v4"
+        } else if v3.iter().all(|f| has(f)) {
+            "x86-64-v3"
+        } else {
+            std::env::consts::ARCH
+        };
+        assert_eq!(cpu_simd_level(), expected, "flags: {flags}");
     }
 
     #[test]
