@@ -427,16 +427,16 @@ pub fn cpu_simd_level() -> &'static str {
 
 /// The CPU's model name from `/proc/cpuinfo`, or "unknown".
 fn cpu_model() -> String {
-    fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|info| {
-            info.lines().find_map(|l| {
-                l.strip_prefix("model name")?
-                    .split_once(':')
-                    .map(|(_, v)| v.trim().to_string())
-            })
-        })
-        .unwrap_or_else(|| "unknown".into())
+    cpuinfo_field("model name").unwrap_or_else(|| "unknown".into())
+}
+
+/// The value of the first `name : value` line of `/proc/cpuinfo` (the first CPU's), trimmed.
+fn cpuinfo_field(name: &str) -> Option<String> {
+    let info = fs::read_to_string("/proc/cpuinfo").ok()?;
+    info.lines().find_map(|l| {
+        let (key, value) = l.split_once(':')?;
+        (key.trim() == name).then(|| value.trim().to_string())
+    })
 }
 
 /// A warning when a resumed run was last opened on a CPU of another [`cpu_simd_level`]: it goes on,
@@ -510,13 +510,7 @@ mod tests {
     #[test]
     fn the_simd_level_agrees_with_the_cpu_flags_the_kernel_reports() {
         // An independent reading of the same facts: Linux's flag list for the first CPU.
-        let Some(flags) = fs::read_to_string("/proc/cpuinfo").ok().and_then(|info| {
-            info.lines().find_map(|l| {
-                l.strip_prefix("flags")?
-                    .split_once(':')
-                    .map(|(_, v)| v.to_string())
-            })
-        }) else {
+        let Some(flags) = cpuinfo_field("flags") else {
             assert_eq!(
                 cpu_simd_level(),
                 std::env::consts::ARCH,
