@@ -18,9 +18,10 @@
 //! A transposed convolution with weight `[Cin, Cout, k, k]` is the input gradient of the
 //! convolution with the same weight read as `[Co = Cin, C = Cout, k, k]`, so the same three kernels
 //! serve both; its backward pass is that convolution's forward and weight gradient over the same
-//! output gradient, run from one im2col ([`conv_forward_and_weight_grad`]). Only what the world model uses is supported: square kernels, one stride, no
-//! padding, no dilation, one group, f32; [`conv2d`] and [`conv_transpose2d`] fall back to burn's
-//! own operations for anything else, and on any backend but burn's CPU backend.
+//! output gradient, run from one im2col ([`conv_forward_and_weight_grad`]). Only what the world
+//! model uses is supported: square kernels, one stride, no padding, no dilation, one group, f32;
+//! [`conv2d`] and [`conv_transpose2d`] fall back to burn's own operations for anything else, and
+//! on any backend but burn's CPU backend.
 //!
 //! A group is one sample, or several whose output planes are small (see `group_size`: fixed by
 //! the shapes alone). Groups run in parallel (rayon); each result is computed in a fixed order, and
@@ -292,9 +293,10 @@ fn group_planes(g: &ConvGeometry, dy_g: &[f32], ld: usize) -> Vec<f32> {
 /// `weight [Co, C, k, k]` and `bias [Co]` (or none).
 pub fn conv_forward(g: &ConvGeometry, x: &[f32], weight: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
     let gs = group_size(g);
+    let out_sample = g.co * g.out_plane();
     let par = inner_parallelism(g.n.div_ceil(gs));
-    let mut y = vec![0.0; g.n * g.co * g.out_plane()];
-    y.par_chunks_mut((gs * g.co * g.out_plane()).max(1))
+    let mut y = vec![0.0; g.n * out_sample];
+    y.par_chunks_mut((gs * out_sample).max(1))
         .zip(x.par_chunks((gs * g.in_sample()).max(1)))
         .for_each(|(y_g, x_g)| {
             let (cols, ld) = group_im2col(g, x_g);
@@ -378,9 +380,10 @@ pub fn conv_forward_and_weight_grad(
     dy: &[f32],
 ) -> (Vec<f32>, Vec<f32>) {
     let gs = group_size(g);
-    let out_group = (gs * g.co * g.out_plane()).max(1);
+    let out_sample = g.co * g.out_plane();
+    let out_group = (gs * out_sample).max(1);
     let par = inner_parallelism(g.n.div_ceil(gs));
-    let mut y = vec![0.0; g.n * g.co * g.out_plane()];
+    let mut y = vec![0.0; g.n * out_sample];
     let partials: Vec<Vec<f32>> = y
         .par_chunks_mut(out_group)
         .zip(x.par_chunks((gs * g.in_sample()).max(1)))
