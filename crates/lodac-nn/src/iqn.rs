@@ -28,6 +28,7 @@ use burn::module::Param;
 use burn::tensor::Distribution;
 use serde::{Deserialize, Serialize};
 
+use crate::twin_linear::twin_linear;
 use crate::twin_norm::{NormActivation, twin_norm_act};
 use crate::{Device, Module, Tensor};
 
@@ -144,7 +145,7 @@ impl TwinLinear {
     /// - `x`: `[2, rows, d_in]` (or `[1, rows, d_in]`, shared by both critics)
     /// - returns: `[2, rows, d_out]`
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        crate::twin_linear::twin_linear(x, self.weight.val(), self.bias.val())
+        twin_linear(x, self.weight.val(), self.bias.val())
     }
 }
 
@@ -236,19 +237,14 @@ impl IqnCritic {
         let h = self.hidden_size();
         // State-action part: Linear([z, a]) = z W_z + a W_a + b, with the state's product once per
         // b and only the action's per (b, m) (with M = 30 CQL actions this was most of the critic's
-        // matrix work), then LN and ReLU per (b, m): [2, B*M, H].
+        // matrix work), then LN and ReLU per (b, m): [2, B*M, H]. The state's term [2, B, H] is
+        // the action product's bias, one row for each state's M rows.
         let weight = self.base.weight.val();
         let w_z = weight.clone().slice([0..TWIN, 0..f, 0..h]);
         let w_a = weight.slice([0..TWIN, f..f + a, 0..h]);
-        let state = obs.reshape([1, b, f]).expand([TWIN, b, f]).matmul(w_z) + self.base.bias.val();
-        let action = actions
-            .reshape([1, b * m, a])
-            .expand([TWIN, b * m, a])
-            .matmul(w_a);
-        let x = state.reshape([TWIN, b, 1, h]) + action.reshape([TWIN, b, m, h]);
-        let base = self
-            .base_norm
-            .forward(x.reshape([TWIN, b * m, h]), NormActivation::Relu);
+        let state = twin_linear(obs.reshape([1, b, f]), w_z, self.base.bias.val());
+        let x = twin_linear(actions.reshape([1, b * m, a]), w_a, state);
+        let base = self.base_norm.forward(x, NormActivation::Relu);
         // Fraction part, once per (b, n): [2, Bt*N, H].
         let emb = self
             .cosine_embedding(taus)

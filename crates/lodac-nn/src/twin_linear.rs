@@ -86,7 +86,8 @@ fn twin_products<'a>(
 #[backend_extension(Flex, Autodiff)]
 pub trait TwinLinearBackend: Backend {
     /// `x @ W_k + b_k`: `x [2, rows, d_in]` (or `[1, rows, d_in]`, read by both critics),
-    /// `weight [2, d_in, d_out]`, `bias [2, 1, d_out]` -> `[2, rows, d_out]`.
+    /// `weight [2, d_in, d_out]`, `bias [2, G, d_out]` -> `[2, rows, d_out]`, bias row `g` added to
+    /// the `g`-th block of `rows / G` rows (`G = 1`: one bias for every row).
     fn twin_linear(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
@@ -114,6 +115,7 @@ impl TwinLinearBackend for Flex {
     ) -> FloatTensor<Self> {
         let [_, rows, d_in] = x.shape().dims::<3>();
         let d_out = weight.shape().dims::<3>()[2];
+        let groups = bias.shape().dims::<3>()[1];
         let (x, weight, bias) = (readable(x), readable(weight), contiguous(bias));
         let (xv, wv, bv) = (view(&x), view(&weight), values(&bias));
         let mut y = vec![0.0f32; TWIN * rows * d_out];
@@ -129,14 +131,22 @@ impl TwinLinearBackend for Flex {
         // blocks of rows on rayon's threads (at the `cpu` shape the CQL rows make this a pass over
         // about 126 MB).
         if d_out > 0 && rows > 0 {
-            for (y, b) in y.chunks_exact_mut(rows * d_out).zip(bv.chunks_exact(d_out)) {
-                y.par_chunks_mut(ADD_BLOCK_ROWS * d_out).for_each(|block| {
-                    for row in block.chunks_exact_mut(d_out) {
-                        for (v, b) in row.iter_mut().zip(b) {
-                            *v += b;
+            let group_rows = rows / groups;
+            for (y, b) in y
+                .chunks_exact_mut(rows * d_out)
+                .zip(bv.chunks_exact(groups * d_out))
+            {
+                y.par_chunks_mut(ADD_BLOCK_ROWS * d_out)
+                    .enumerate()
+                    .for_each(|(block_index, block)| {
+                        let first_row = block_index * ADD_BLOCK_ROWS;
+                        for (i, row) in block.chunks_exact_mut(d_out).enumerate() {
+                            let g = (first_row + i) / group_rows;
+                            for (v, b) in row.iter_mut().zip(&b[g * d_out..(g + 1) * d_out]) {
+                                *v += b;
+                            }
                         }
-                    }
-                });
+                    });
             }
         }
         flex(y, [TWIN, rows, d_out])
@@ -186,12 +196,12 @@ fn view(t: &FloatTensor<Flex>) -> MatrixView<'_> {
 }
 
 /// The op's backward. State: the input `x` and the weight (inner-backend tensors, shared, not
-/// copied).
+/// copied), and the bias's number of row groups `G`.
 #[derive(Debug)]
 struct TwinLinearBackward;
 
 impl<B: Backend + TwinLinearBackend> Backward<B, 3> for TwinLinearBackward {
-    type State = (FloatTensor<B>, FloatTensor<B>);
+    type State = (FloatTensor<B>, FloatTensor<B>, usize);
 
     fn backward(
         self,
@@ -201,7 +211,7 @@ impl<B: Backend + TwinLinearBackend> Backward<B, 3> for TwinLinearBackward {
     ) {
         let [node_x, node_w, node_b] = ops.parents;
         let dy = grads.consume::<B>(&ops.node);
-        let (x, weight) = ops.state;
+        let (x, weight, groups) = ops.state;
         // Only the gradients of tracked operands, as burn's matmul skips the product of an
         // untracked one (the actor's step differentiates through the critic, not into its weights).
         if let Some(node) = node_x {
@@ -215,8 +225,17 @@ impl<B: Backend + TwinLinearBackend> Backward<B, 3> for TwinLinearBackward {
             grads.register::<B>(node.id, B::twin_linear_weight_grad(x, dy.clone()));
         }
         if let Some(node) = node_b {
-            // burn's broadcast add backward: the sum over the rows.
-            grads.register::<B>(node.id, B::float_sum_dim(dy, 1));
+            // burn's broadcast add backward: the sum over the rows (of each group, a group's bias
+            // having been broadcast over its rows as `[2, G, 1, d_out]` over `[2, G, rows / G,
+            // d_out]`).
+            let db = if groups == 1 {
+                B::float_sum_dim(dy, 1)
+            } else {
+                let [_, rows, d_out] = dy.shape().dims::<3>();
+                let dy = B::float_reshape(dy, [TWIN, groups, rows / groups, d_out].into());
+                B::float_reshape(B::float_sum_dim(dy, 2), [TWIN, groups, d_out].into())
+            };
+            grads.register::<B>(node.id, db);
         }
     }
 }
@@ -233,9 +252,10 @@ impl<B: Backend + TwinLinearBackend, C: CheckpointStrategy> TwinLinearBackend fo
             .stateful()
         {
             OpsKind::Tracked(prep) => {
+                let groups = bias.shape().dims::<3>()[1];
                 let (x, weight) = (x.into_primitive(), weight.into_primitive());
                 let y = B::twin_linear(x.clone(), weight.clone(), bias.into_primitive());
-                prep.finish((x, weight), y)
+                prep.finish((x, weight, groups), y)
             }
             OpsKind::UnTracked(prep) => prep.finish(B::twin_linear(
                 x.into_primitive(),
@@ -267,7 +287,7 @@ impl<B: Backend + TwinLinearBackend, C: CheckpointStrategy> TwinLinearBackend fo
 ///
 /// # Shapes
 /// - `x`: `[2, rows, d_in]` or `[1, rows, d_in]`; `weight`: `[2, d_in, d_out]`; `bias`:
-///   `[2, 1, d_out]`; returns `[2, rows, d_out]`
+///   `[2, G, d_out]` (row `g` for the `g`-th block of `rows / G` rows); returns `[2, rows, d_out]`
 pub fn twin_linear_composed(x: Tensor<3>, weight: Tensor<3>, bias: Tensor<3>) -> Tensor<3> {
     let [k, rows, d_in] = x.dims();
     let x = if k == TWIN {
@@ -275,23 +295,41 @@ pub fn twin_linear_composed(x: Tensor<3>, weight: Tensor<3>, bias: Tensor<3>) ->
     } else {
         x.expand([TWIN, rows, d_in])
     };
-    x.matmul(weight) + bias
+    let groups = bias.dims()[1];
+    if groups == 1 {
+        return x.matmul(weight) + bias;
+    }
+    let product = x.matmul(weight);
+    let d_out = product.dims()[2];
+    (bias.reshape([TWIN, groups, 1, d_out]) + product.reshape([TWIN, groups, rows / groups, d_out]))
+        .reshape([TWIN, rows, d_out])
 }
 
 /// `x @ W_k + b_k` for each critic `k`: the one-node operation on burn's CPU backend (f32, the
 /// same bits as [`twin_linear_composed`]), the composed ops elsewhere.
 ///
+/// The bias may hold one row per group of rows: with `x` the `[B * M]` rows of `M` actions for
+/// each of `B` states and `bias` `[2, B, d_out]` a per-state term, this is `state_b + a_{b,m} W_k`
+/// in one pass (the IQN critic's first layer), without the broadcast add's second output.
+///
 /// # Shapes
 /// - `x`: `[2, rows, d_in]` or `[1, rows, d_in]` (shared by both critics); `weight`:
-///   `[2, d_in, d_out]`; `bias`: `[2, 1, d_out]`; returns `[2, rows, d_out]`
+///   `[2, d_in, d_out]`; `bias`: `[2, G, d_out]` with `G` dividing `rows` (`G = 1`: one bias for
+///   every row); returns `[2, rows, d_out]`
 pub fn twin_linear(x: Tensor<3>, weight: Tensor<3>, bias: Tensor<3>) -> Tensor<3> {
-    let [k, _, d_in] = x.dims();
-    let [kw, w_in, _] = weight.dims();
+    let [k, rows, d_in] = x.dims();
+    let [kw, w_in, d_out] = weight.dims();
+    let [kb, groups, b_out] = bias.dims();
     assert!(
         (k == 1 || k == TWIN) && kw == TWIN && w_in == d_in,
         "twin_linear: x {:?}, weight {:?} (x [1 or 2, rows, d_in], weight [2, d_in, d_out])",
         x.dims(),
         weight.dims()
+    );
+    assert!(
+        kb == TWIN && b_out == d_out && groups >= 1 && rows % groups == 0,
+        "twin_linear: bias {:?} for {rows} rows of {d_out} (bias [2, G, d_out], G dividing rows)",
+        bias.dims()
     );
     if x.dtype() == DType::F32 && applies_on(&x.device()) {
         Tensor::from_dispatch(<Dispatch as TwinLinearBackend>::twin_linear(

@@ -130,3 +130,51 @@ fn strided_inputs_give_burns_bits() {
         }
     }
 }
+
+/// A bias of one row per group of rows (`[2, G, d_out]`), as the IQN critic's first layer uses it
+/// (the state's term for each state's `M` action rows), against burn's broadcast add of
+/// `[2, G, 1, d_out]` over the product reshaped `[2, G, rows / G, d_out]`: values and gradients.
+#[test]
+fn a_grouped_bias_gives_burns_bits() {
+    let _rng = crate::common::rng_lock();
+    let device = default_device();
+    seed(&device, 24);
+    let normal = Distribution::Normal(0.0, 1.0);
+    // (inputs, groups, rows per group, d_in, d_out): the `cpu` LODAC critic's CQL rows (256 states
+    // of 31 actions, walker's 6 action dimensions, hidden 256), a block of rows spanning groups,
+    // odd sizes.
+    for (inputs, groups, per_group, d_in, d_out) in [
+        (1, 256, 31, 6, 256),
+        (1, 3, 1500, 4, 8),
+        (2, 33, 3, 17, 9),
+        (1, 4, 3, 3, 5),
+    ] {
+        let rows = groups * per_group;
+        let case = format!("{inputs} x {groups} x {per_group} x {d_in} -> {d_out}");
+        let x = Tensor::<3>::random([inputs, rows, d_in], normal, &device).require_grad();
+        let w = (Tensor::<3>::random([2, d_in, d_out], normal, &device) * 0.1).require_grad();
+        let b = Tensor::<3>::random([2, groups, d_out], normal, &device).require_grad();
+        let ours = twin_linear(x.clone(), w.clone(), b.clone());
+        let burns = twin_linear_composed(x.clone(), w.clone(), b.clone());
+        assert!(host(ours.clone()) == host(burns.clone()), "{case}: values");
+        // The definition, written out: bias row g on the rows of group g.
+        let plain = x
+            .clone()
+            .expand([2, rows, d_in])
+            .matmul(w.clone())
+            .reshape([2, groups, per_group, d_out])
+            + b.clone().reshape([2, groups, 1, d_out]);
+        assert!(
+            host(plain.reshape([2, rows, d_out])) == host(ours.clone()),
+            "{case}: the grouped bias is not added per group"
+        );
+        let weights = Tensor::<3>::random([2, rows, d_out], normal, &device);
+        let g = (ours * weights.clone()).sum().backward();
+        let g_ref = (burns * weights).sum().backward();
+        for (what, p) in [("x", &x), ("weight", &w), ("bias", &b)] {
+            let (a, r) = (p.grad(&g).expect("grad"), p.grad(&g_ref).expect("grad"));
+            assert_eq!(a.dims(), r.dims(), "{case}: {what} gradient shape");
+            assert!(host(a) == host(r), "{case}: the {what} gradient differs");
+        }
+    }
+}
