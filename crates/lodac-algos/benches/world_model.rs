@@ -95,17 +95,7 @@ fn train_step_bench(bencher: divan::Bencher, name: &str) {
     let mut opt = cfg.adam().init();
     let mut rng = SeedTree::new(1).rng();
     let mut model = Some(model);
-    // Warm-up: the first step allocates Adam's moments.
-    let (m, _) = train_step(
-        model.take().expect("model"),
-        &mut opt,
-        &data,
-        &cfg,
-        &mut rng,
-        &device,
-    );
-    model = Some(m);
-    bencher.bench_local(|| {
+    let mut step = || {
         let (m, metrics) = train_step(
             model.take().expect("model"),
             &mut opt,
@@ -116,7 +106,10 @@ fn train_step_bench(bencher: divan::Bencher, name: &str) {
         );
         model = Some(m);
         metrics.loss
-    });
+    };
+    // Warm-up: the first step allocates Adam's moments.
+    step();
+    bencher.bench_local(step);
 }
 
 fn main() {

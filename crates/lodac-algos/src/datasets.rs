@@ -158,23 +158,18 @@ fn run_env(meta: &serde_json::Value, ours: &EnvConfig, what: &str) -> anyhow::Re
             .with_context(|| format!("{what}: no `env` in the checkpoint metadata"))?,
     )
     .with_context(|| format!("{what}: `env` in the checkpoint metadata"))?;
-    if let Some(r) = ours.action_repeat
-        && Some(r) != env.action_repeat
-    {
-        bail!(
-            "env.action_repeat = {r} differs from the behaviour run's ({:?}); datasets of a SAC run use the \
-             run's environment: drop the override",
-            env.action_repeat
-        );
-    }
-    if let Some(n) = ours.episode_steps
-        && Some(n) != env.episode_steps
-    {
-        bail!(
-            "env.episode_steps = {n} differs from the behaviour run's ({:?}); datasets of a SAC run use the \
-             run's environment: drop the override",
-            env.episode_steps
-        );
+    for (key, ours, run) in [
+        ("env.action_repeat", ours.action_repeat, env.action_repeat),
+        ("env.episode_steps", ours.episode_steps, env.episode_steps),
+    ] {
+        if let Some(v) = ours
+            && Some(v) != run
+        {
+            bail!(
+                "{key} = {v} differs from the behaviour run's ({run:?}); datasets of a SAC run use \
+                 the run's environment: drop the override"
+            );
+        }
     }
     env.image_size = ours.image_size;
     env.stochastic_reward.enabled = false;

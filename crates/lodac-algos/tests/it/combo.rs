@@ -10,19 +10,18 @@ use common::{
     one_step_buffer, rng_lock, stored, tensor2, train, value, widths,
 };
 
+use lodac_algos::Batch;
 use lodac_algos::LogScalar;
 use lodac_algos::combo::{
     ComboConfig, ComboLearner, CqlBatch, CqlSamples, actor_loss, cql_regularizer, td_target,
     temperature_loss,
 };
 use lodac_algos::twin_q::critic_loss;
-use lodac_algos::{Batch, LatentAgent};
 use lodac_core::SeedTree;
 use lodac_nn::{
     HostTensor, TanhGaussianConfig, Tensor, TwinQConfig, default_device, module_tensors, seeded,
 };
 use rand::RngExt;
-use rand::rngs::ChaCha8Rng;
 
 #[test]
 fn losses_match_numpy() {
@@ -218,40 +217,10 @@ fn q_at_synthetic_out_of_data_actions_stays_below_q_at_real_actions() {
     );
 }
 
-fn policy_reward(agent: &dyn LatentAgent, states: &[f32], obs: usize) -> f32 {
-    let n = states.len() / obs;
-    let a = agent.mean_action(states, n);
-    (0..n)
-        .map(|i| -(a[i] - 0.6 * states[i * obs]).powi(2))
-        .sum::<f32>()
-        / n as f32
-}
-
 #[test]
 fn improves_its_policy_on_a_one_step_problem() {
-    let obs = 2;
-    let reward = |z: &[f32], a: f32| -(a - 0.6 * z[0]).powi(2);
-    let data = SeedTree::new(32).child("data");
-    let uniform = |r: &mut ChaCha8Rng| r.random_range(-1.0f32..1.0);
-    let real = one_step_buffer(1024, obs, &mut data.child("real").rng(), uniform, reward);
-    let synthetic = one_step_buffer(
-        1024,
-        obs,
-        &mut data.child("synthetic").rng(),
-        uniform,
-        reward,
-    );
-    let mut l = learner(&tiny(), 9, obs, 1);
-    let states: Vec<f32> = (0..64).flat_map(|i| [i as f32 / 32.0 - 1.0, 0.3]).collect();
-    let before = policy_reward(&l, &states, obs);
-    train(
-        &mut l,
-        &real,
-        &synthetic,
-        1000,
-        &mut SeedTree::new(9).child("batches").rng(),
-    );
-    let after = policy_reward(&l, &states, obs);
+    let mut l = learner(&tiny(), 9, 2, 1);
+    let (before, after) = common::one_step_improvement(&mut l, 32, 9);
     assert!(
         after > -0.03 && after > before + 0.05,
         "expected reward of the mean action: {before} before, {after} after training"

@@ -643,9 +643,7 @@ fn invalid_settings_are_rejected_by_name() {
 fn config_defaults_round_trip_and_partial_sections_fill_in_defaults() {
     let d = LodacConfig::default();
     assert_eq!(d.validate(), Ok(()));
-    let back: LodacConfig =
-        serde_json::from_value(serde_json::to_value(&d).expect("serialise")).expect("parse");
-    assert_eq!(back, d);
+    assert_eq!(common::json_round_trip(&d), d);
     let partial: LodacConfig = serde_json::from_value(serde_json::json!({
         "risk": {"kind": "wang", "eta": -0.75},
         "fractions": "uniform",
@@ -666,7 +664,5 @@ fn config_defaults_round_trip_and_partial_sections_fill_in_defaults() {
         bc_alpha: Some(2.5),
         ..d
     };
-    let back: LodacConfig =
-        serde_json::from_value(serde_json::to_value(&with).expect("serialise")).expect("parse");
-    assert_eq!(back.bc_alpha, Some(2.5));
+    assert_eq!(common::json_round_trip(&with).bc_alpha, Some(2.5));
 }

@@ -467,9 +467,7 @@ fn invalid_settings_are_rejected_by_name() {
 fn config_defaults_are_o_raacs_and_round_trip() {
     let d = LodacOConfig::default();
     assert_eq!(d.validate(), Ok(()));
-    let back: LodacOConfig =
-        serde_json::from_value(serde_json::to_value(&d).expect("serialise")).expect("parse");
-    assert_eq!(back, d);
+    assert_eq!(common::json_round_trip(&d), d);
     assert_eq!(d.vae_hidden, [750, 750]);
     assert_eq!(d.vae_latent_for(6), 12);
     assert_eq!(d.actor_hidden, [400, 300]);

@@ -19,7 +19,6 @@ use lodac_nn::{
     module_tensors, seeded,
 };
 use rand::RngExt;
-use rand::rngs::ChaCha8Rng;
 
 #[test]
 fn losses_match_numpy() {
@@ -235,47 +234,10 @@ fn the_reward_penalty_lowers_the_value_of_high_disagreement_transitions() {
     );
 }
 
-/// The expected one-step reward `-(a - a*(z))^2` of the agent's deterministic action on `states`.
-fn policy_reward(
-    agent: &dyn LatentAgent,
-    states: &[f32],
-    obs: usize,
-    best: impl Fn(&[f32]) -> f32,
-) -> f32 {
-    let n = states.len() / obs;
-    let a = agent.mean_action(states, n);
-    (0..n)
-        .map(|i| -(a[i] - best(&states[i * obs..(i + 1) * obs])).powi(2))
-        .sum::<f32>()
-        / n as f32
-}
-
 #[test]
 fn improves_its_policy_on_a_one_step_problem() {
-    let obs = 2;
-    let best = |z: &[f32]| 0.6 * z[0];
-    let reward = move |z: &[f32], a: f32| -(a - best(z)).powi(2);
-    let data = SeedTree::new(12).child("data");
-    let uniform = |r: &mut ChaCha8Rng| r.random_range(-1.0f32..1.0);
-    let real = one_step_buffer(1024, obs, &mut data.child("real").rng(), uniform, reward);
-    let synthetic = one_step_buffer(
-        1024,
-        obs,
-        &mut data.child("synthetic").rng(),
-        uniform,
-        reward,
-    );
-    let mut l = learner(&tiny(), 6, obs, 1);
-    let states: Vec<f32> = (0..64).flat_map(|i| [i as f32 / 32.0 - 1.0, 0.3]).collect();
-    let before = policy_reward(&l, &states, obs, best);
-    train(
-        &mut l,
-        &real,
-        &synthetic,
-        1000,
-        &mut SeedTree::new(6).child("batches").rng(),
-    );
-    let after = policy_reward(&l, &states, obs, best);
+    let mut l = learner(&tiny(), 6, 2, 1);
+    let (before, after) = common::one_step_improvement(&mut l, 12, 6);
     assert!(
         after > -0.03 && after > before + 0.1,
         "expected reward of the deterministic policy: {before} before, {after} after training"

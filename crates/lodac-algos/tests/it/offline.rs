@@ -12,22 +12,9 @@ use lodac_algos::offline::{
 use lodac_algos::{HostBatch, LatentAgent, Metric, ReplayBuffer};
 use lodac_core::SeedTree;
 use lodac_data::Dataset;
-use lodac_envs::EnvConfig;
 use lodac_nn::{CheckpointError, CheckpointReader, CheckpointWriter, WorldModel, default_device};
 use rand::RngExt;
 use rand::rngs::ChaCha8Rng;
-
-fn env() -> EnvConfig {
-    common::small_env()
-}
-
-fn dataset(transitions: usize) -> Dataset {
-    common::random_action_dataset(transitions)
-}
-
-fn model() -> WorldModel {
-    common::debug_world_model()
-}
 
 fn all_rows(b: &ReplayBuffer) -> HostBatch {
     // Sampling with a fixed stream reads the same rows from two buffers of equal length.
@@ -40,8 +27,8 @@ fn close(a: &[f32], b: &[f32], tol: f32) -> bool {
 
 #[test]
 fn b_latent_is_aligned_deterministic_and_independent_of_the_encoding_batch() {
-    let data = dataset(60);
-    let model = model();
+    let data = common::random_action_dataset(60);
+    let model = common::debug_world_model();
     let device = default_device();
     let seeds = SeedTree::new(2).child("b_latent");
     let one = latent_buffer(&model, &data, 1, &seeds, &device, |_| {});
@@ -106,8 +93,8 @@ fn rows_in_order(b: &ReplayBuffer) -> HostBatch {
 
 #[test]
 fn rollouts_fill_the_synthetic_buffer_step_major_with_the_penalty_applied() {
-    let data = dataset(40);
-    let model = model();
+    let data = common::random_action_dataset(40);
+    let model = common::debug_world_model();
     let device = default_device();
     let b_latent = latent_buffer(&model, &data, 8, &SeedTree::new(2), &device, |_| {});
     let mut rng: ChaCha8Rng = SeedTree::new(7).rng();
@@ -184,9 +171,9 @@ fn feature_policy(k: usize) -> impl FnMut(&[f32], usize) -> Vec<f32> {
 
 #[test]
 fn evaluation_from_pixels_is_reproducible_and_per_episode() {
-    let model = model();
+    let model = common::debug_world_model();
     let device = default_device();
-    let config = env();
+    let config = common::small_env();
     let seeds = [11u64, 12, 13];
     let noise = SeedTree::new(8);
     let mut policy = feature_policy(0);
@@ -211,10 +198,10 @@ fn evaluation_from_pixels_is_reproducible_and_per_episode() {
 /// task's own reward must equal a pass without App. B's reward, bit for bit.
 #[test]
 fn the_stochastic_pass_without_its_reward_is_the_deterministic_pass() {
-    let model = model();
+    let model = common::debug_world_model();
     let device = default_device();
-    let deterministic = env();
-    let mut stochastic = env();
+    let deterministic = common::small_env();
+    let mut stochastic = common::small_env();
     stochastic.stochastic_reward.enabled = true;
     // A threshold every reward is above and an even chance, so that the penalty strikes often.
     stochastic.stochastic_reward.r_bar = Some(-1e3);
@@ -338,7 +325,7 @@ fn run_loop(
         config: &cfg,
         model,
         dataset: data,
-        eval_env: env(),
+        eval_env: common::small_env(),
         penalty_lambda: 1.0,
         dir: dir.to_path_buf(),
         resume,
@@ -359,8 +346,8 @@ fn run_loop(
 
 #[test]
 fn the_loop_resumed_from_a_checkpoint_equals_an_uninterrupted_one() {
-    let data = dataset(40);
-    let model = model();
+    let data = common::random_action_dataset(40);
+    let model = common::debug_world_model();
     let straight = tempfile::tempdir().expect("tempdir");
     let (full, full_log) = run_loop(straight.path(), &data, &model, 6, false);
     assert_eq!(full.updates, 30);
@@ -390,8 +377,8 @@ fn the_loop_resumed_from_a_checkpoint_equals_an_uninterrupted_one() {
 /// an error naming the file at fault, never a panic or a read elsewhere.
 #[test]
 fn a_resume_from_a_corrupt_geometry_or_state_is_an_error_naming_the_file() {
-    let data = dataset(40);
-    let model = model();
+    let data = common::random_action_dataset(40);
+    let model = common::debug_world_model();
     let dir = tempfile::tempdir().expect("tempdir");
     run_loop(dir.path(), &data, &model, 2, false);
     let cfg = loop_config(4);
@@ -400,7 +387,7 @@ fn a_resume_from_a_corrupt_geometry_or_state_is_an_error_naming_the_file() {
             config: &cfg,
             model: &model,
             dataset: &data,
-            eval_env: env(),
+            eval_env: common::small_env(),
             penalty_lambda: 1.0,
             dir: dir.path().to_path_buf(),
             resume: true,

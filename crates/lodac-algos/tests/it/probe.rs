@@ -12,27 +12,13 @@ use lodac_algos::probe::{
 use lodac_algos::world_model::{WmBatch, open_loop};
 use lodac_algos::{HostBatch, ReplayBuffer};
 use lodac_core::SeedTree;
-use lodac_data::Dataset;
-use lodac_envs::EnvConfig;
-use lodac_nn::{WorldModel, default_device};
+use lodac_nn::default_device;
 use rand::RngExt;
-
-fn env() -> EnvConfig {
-    common::small_env()
-}
-
-fn dataset(transitions: usize) -> Dataset {
-    common::random_action_dataset(transitions)
-}
-
-fn model() -> WorldModel {
-    common::debug_world_model()
-}
 
 #[test]
 fn action_probe_is_aligned_and_sees_what_actions_change() {
-    let data = dataset(60);
-    let model = model();
+    let data = common::random_action_dataset(60);
+    let model = common::debug_world_model();
     let device = default_device();
     let seeds = SeedTree::new(3);
     let p = action_sensitivity(&model, data.episodes(), 5, 64, 3, &seeds, &device).expect("probe");
@@ -64,8 +50,8 @@ fn action_probe_is_aligned_and_sees_what_actions_change() {
 
 #[test]
 fn position_probe_matches_the_posterior_reconstructions_of_open_loop() {
-    let data = dataset(24);
-    let model = model();
+    let data = common::random_action_dataset(24);
+    let model = common::debug_world_model();
     let device = default_device();
     let seeds = SeedTree::new(6);
     let p = position_errors(&model, data.episodes(), 1, 4, &seeds, &device).expect("probe");
@@ -150,8 +136,8 @@ fn behaviour_cloning_learns_actions_the_features_determine_and_not_others() {
 
 #[test]
 fn a_dataset_episode_replayed_through_the_evaluation_path_gives_its_b_latent_features() {
-    let data = dataset(36);
-    let model = model();
+    let data = common::random_action_dataset(36);
+    let model = common::debug_world_model();
     let device = default_device();
     let seeds = SeedTree::new(2).child("b_latent");
     let b_latent = latent_buffer(&model, &data, 4, &seeds, &device, |_| {});
@@ -170,8 +156,15 @@ fn a_dataset_episode_replayed_through_the_evaluation_path_gives_its_b_latent_fea
         let row = feats.len().min(t - 1);
         episode.action[row * a..(row + 1) * a].to_vec()
     };
-    let episodes =
-        evaluate_policy(&model, &env(), &[reset], &seeds, &mut policy, &device).expect("eval");
+    let episodes = evaluate_policy(
+        &model,
+        &common::small_env(),
+        &[reset],
+        &seeds,
+        &mut policy,
+        &device,
+    )
+    .expect("eval");
     assert_eq!(episodes[0].length, t - 1, "same episode length");
     assert_eq!(feats.len(), t - 1);
     for (row, feat) in feats.iter().enumerate() {

@@ -23,6 +23,15 @@ struct Array {
     bytes: Vec<u8>,
 }
 
+fn array(key: &'static str, dtype: &'static str, shape: Vec<u64>, bytes: Vec<u8>) -> Array {
+    Array {
+        key,
+        dtype,
+        shape,
+        bytes,
+    }
+}
+
 fn f32s(v: &[f32]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
 }
@@ -36,48 +45,13 @@ fn valid_arrays() -> Vec<Array> {
     let ep = common::episode(0, 6, 8, 2, 0, false, false);
     let t = ep.len() as u64;
     vec![
-        Array {
-            key: "image",
-            dtype: "|u1",
-            shape: vec![t, 8, 8, 3],
-            bytes: ep.image.clone(),
-        },
-        Array {
-            key: "action",
-            dtype: "<f4",
-            shape: vec![t, 2],
-            bytes: f32s(&ep.action),
-        },
-        Array {
-            key: "reward",
-            dtype: "<f4",
-            shape: vec![t],
-            bytes: f32s(&ep.reward),
-        },
-        Array {
-            key: "discount",
-            dtype: "<f4",
-            shape: vec![t],
-            bytes: f32s(&ep.discount),
-        },
-        Array {
-            key: "is_first",
-            dtype: "|b1",
-            shape: vec![t],
-            bytes: bools(&ep.is_first),
-        },
-        Array {
-            key: "is_last",
-            dtype: "|b1",
-            shape: vec![t],
-            bytes: bools(&ep.is_last),
-        },
-        Array {
-            key: "is_terminal",
-            dtype: "|b1",
-            shape: vec![t],
-            bytes: bools(&ep.is_terminal),
-        },
+        array("image", "|u1", vec![t, 8, 8, 3], ep.image.clone()),
+        array("action", "<f4", vec![t, 2], f32s(&ep.action)),
+        array("reward", "<f4", vec![t], f32s(&ep.reward)),
+        array("discount", "<f4", vec![t], f32s(&ep.discount)),
+        array("is_first", "|b1", vec![t], bools(&ep.is_first)),
+        array("is_last", "|b1", vec![t], bools(&ep.is_last)),
+        array("is_terminal", "|b1", vec![t], bools(&ep.is_terminal)),
     ]
 }
 

@@ -23,6 +23,11 @@ use serde_json::Value;
 /// `seeded`) so that parallel tests cannot interleave parameter draws.
 static RNG_LOCK: Mutex<()> = Mutex::new(());
 
+/// `value` written to JSON and read back (a config's round trip).
+pub fn json_round_trip<T: serde::Serialize + serde::de::DeserializeOwned>(value: &T) -> T {
+    serde_json::from_value(serde_json::to_value(value).expect("serialise")).expect("parse")
+}
+
 /// Hold [`RNG_LOCK`] (a test that panicked while holding it does not poison the others).
 pub fn rng_lock() -> MutexGuard<'static, ()> {
     RNG_LOCK.lock().unwrap_or_else(|e| e.into_inner())
@@ -161,6 +166,48 @@ pub fn train(
             agent.update(&r, &s)
         })
         .collect()
+}
+
+/// The one-step problem of the baselines' learning tests: reward `-(a - 0.6 z_0)^2` on 2 features and
+/// 1 action, real and synthetic buffers of 1024 uniform-action transitions drawn from
+/// `SeedTree::new(data_seed)`, 1000 updates on batches from `SeedTree::new(batch_seed)`. Returns
+/// the expected reward of the agent's mean action on 64 fixed states, before and after training.
+pub fn one_step_improvement(
+    agent: &mut dyn LatentAgent,
+    data_seed: u64,
+    batch_seed: u64,
+) -> (f32, f32) {
+    const OBS: usize = 2;
+    let best = |z: &[f32]| 0.6 * z[0];
+    let reward = move |z: &[f32], a: f32| -(a - best(z)).powi(2);
+    let data = SeedTree::new(data_seed).child("data");
+    let uniform = |r: &mut ChaCha8Rng| r.random_range(-1.0f32..1.0);
+    let real = one_step_buffer(1024, OBS, &mut data.child("real").rng(), uniform, reward);
+    let synthetic = one_step_buffer(
+        1024,
+        OBS,
+        &mut data.child("synthetic").rng(),
+        uniform,
+        reward,
+    );
+    let states: Vec<f32> = (0..64).flat_map(|i| [i as f32 / 32.0 - 1.0, 0.3]).collect();
+    let policy_reward = |agent: &dyn LatentAgent| {
+        let n = states.len() / OBS;
+        let a = agent.mean_action(&states, n);
+        (0..n)
+            .map(|i| -(a[i] - best(&states[i * OBS..(i + 1) * OBS])).powi(2))
+            .sum::<f32>()
+            / n as f32
+    };
+    let before = policy_reward(agent);
+    train(
+        agent,
+        &real,
+        &synthetic,
+        1000,
+        &mut SeedTree::new(batch_seed).child("batches").rng(),
+    );
+    (before, policy_reward(agent))
 }
 
 /// Fixed real and synthetic buffers (3 features, 1 action) for the determinism and resume tests:
