@@ -29,6 +29,47 @@ const CASES: [(usize, usize, usize, usize); 7] = [
     (2, 33, 17, 9),
 ];
 
+/// The op against burn's ops on random operands: `inputs` (1 shared or 2) of `groups * per_group`
+/// rows, a bias of `groups` rows. The values must equal the definition written out (bias row `g` on
+/// the rows of group `g`) and burn's, and the gradients of x, the weight and the bias burn's.
+fn assert_burns_bits(inputs: usize, groups: usize, per_group: usize, d_in: usize, d_out: usize) {
+    let device = default_device();
+    let normal = Distribution::Normal(0.0, 1.0);
+    let rows = groups * per_group;
+    let case = format!("{inputs} x {groups} x {per_group} x {d_in} -> {d_out}");
+    let x = Tensor::<3>::random([inputs, rows, d_in], normal, &device).require_grad();
+    let w = (Tensor::<3>::random([2, d_in, d_out], normal, &device) * 0.1).require_grad();
+    let b = Tensor::<3>::random([2, groups, d_out], normal, &device).require_grad();
+    let ours = twin_linear(x.clone(), w.clone(), b.clone());
+    let burns = twin_linear_composed(x.clone(), w.clone(), b.clone());
+    assert_eq!(ours.dims(), [2, rows, d_out]);
+    assert!(
+        host(ours.clone()) == host(burns.clone()),
+        "{case}: the values differ from burn's"
+    );
+    let plain = x
+        .clone()
+        .expand([2, rows, d_in])
+        .matmul(w.clone())
+        .reshape([2, groups, per_group, d_out])
+        + b.clone().reshape([2, groups, 1, d_out]);
+    assert!(
+        host(plain.reshape([2, rows, d_out])) == host(ours.clone()),
+        "{case}: the bias is not added per group"
+    );
+    let weights = Tensor::<3>::random([2, rows, d_out], normal, &device);
+    let g = (ours * weights.clone()).sum().backward();
+    let g_ref = (burns * weights).sum().backward();
+    for (what, p) in [("x", &x), ("weight", &w), ("bias", &b)] {
+        let (a, r) = (p.grad(&g).expect("grad"), p.grad(&g_ref).expect("grad"));
+        assert_eq!(a.dims(), r.dims(), "{case}: {what} gradient shape");
+        assert!(
+            host(a) == host(r),
+            "{case}: the {what} gradient differs from burn's"
+        );
+    }
+}
+
 #[test]
 fn the_twin_linear_op_gives_burns_bits_values_and_gradients() {
     // flex's generator is process-wide: no other test may draw while this one does.
@@ -36,30 +77,8 @@ fn the_twin_linear_op_gives_burns_bits_values_and_gradients() {
     let device = default_device();
     assert!(applies_on(&device), "otherwise both sides are burn's ops");
     seed(&device, 21);
-    let normal = Distribution::Normal(0.0, 1.0);
     for (inputs, rows, d_in, d_out) in CASES {
-        let x = Tensor::<3>::random([inputs, rows, d_in], normal, &device).require_grad();
-        let w = (Tensor::<3>::random([2, d_in, d_out], normal, &device) * 0.1).require_grad();
-        let b = Tensor::<3>::random([2, 1, d_out], normal, &device).require_grad();
-        let ours = twin_linear(x.clone(), w.clone(), b.clone());
-        let burns = twin_linear_composed(x.clone(), w.clone(), b.clone());
-        assert_eq!(ours.dims(), [2, rows, d_out]);
-        let case = format!("{inputs} x {rows} x {d_in} -> {d_out}");
-        assert!(
-            host(ours.clone()) == host(burns.clone()),
-            "{case}: the values differ from burn's"
-        );
-        let weights = Tensor::<3>::random([2, rows, d_out], normal, &device);
-        let g = (ours * weights.clone()).sum().backward();
-        let g_ref = (burns * weights).sum().backward();
-        for (what, p) in [("x", &x), ("weight", &w), ("bias", &b)] {
-            let (a, r) = (p.grad(&g).expect("grad"), p.grad(&g_ref).expect("grad"));
-            assert_eq!(a.dims(), r.dims(), "{case}: {what} gradient shape");
-            assert!(
-                host(a) == host(r),
-                "{case}: the {what} gradient differs from burn's"
-            );
-        }
+        assert_burns_bits(inputs, 1, rows, d_in, d_out);
     }
 }
 
@@ -137,9 +156,7 @@ fn strided_inputs_give_burns_bits() {
 #[test]
 fn a_grouped_bias_gives_burns_bits() {
     let _rng = crate::common::rng_lock();
-    let device = default_device();
-    seed(&device, 24);
-    let normal = Distribution::Normal(0.0, 1.0);
+    seed(&default_device(), 24);
     // (inputs, groups, rows per group, d_in, d_out): the `cpu` LODAC critic's CQL rows (256 states
     // of 31 actions, walker's 6 action dimensions, hidden 256), a block of rows spanning groups,
     // odd sizes.
@@ -149,32 +166,6 @@ fn a_grouped_bias_gives_burns_bits() {
         (2, 33, 3, 17, 9),
         (1, 4, 3, 3, 5),
     ] {
-        let rows = groups * per_group;
-        let case = format!("{inputs} x {groups} x {per_group} x {d_in} -> {d_out}");
-        let x = Tensor::<3>::random([inputs, rows, d_in], normal, &device).require_grad();
-        let w = (Tensor::<3>::random([2, d_in, d_out], normal, &device) * 0.1).require_grad();
-        let b = Tensor::<3>::random([2, groups, d_out], normal, &device).require_grad();
-        let ours = twin_linear(x.clone(), w.clone(), b.clone());
-        let burns = twin_linear_composed(x.clone(), w.clone(), b.clone());
-        assert!(host(ours.clone()) == host(burns.clone()), "{case}: values");
-        // The definition, written out: bias row g on the rows of group g.
-        let plain = x
-            .clone()
-            .expand([2, rows, d_in])
-            .matmul(w.clone())
-            .reshape([2, groups, per_group, d_out])
-            + b.clone().reshape([2, groups, 1, d_out]);
-        assert!(
-            host(plain.reshape([2, rows, d_out])) == host(ours.clone()),
-            "{case}: the grouped bias is not added per group"
-        );
-        let weights = Tensor::<3>::random([2, rows, d_out], normal, &device);
-        let g = (ours * weights.clone()).sum().backward();
-        let g_ref = (burns * weights).sum().backward();
-        for (what, p) in [("x", &x), ("weight", &w), ("bias", &b)] {
-            let (a, r) = (p.grad(&g).expect("grad"), p.grad(&g_ref).expect("grad"));
-            assert_eq!(a.dims(), r.dims(), "{case}: {what} gradient shape");
-            assert!(host(a) == host(r), "{case}: the {what} gradient differs");
-        }
+        assert_burns_bits(inputs, groups, per_group, d_in, d_out);
     }
 }
