@@ -4,41 +4,23 @@
 
 use crate::common;
 
-use common::{lodac, ok, stderr, stdout};
+use common::{args, lodac, ok, stderr, stdout};
 
 #[test]
 fn trains_an_agent_and_evaluates_it_from_pixels() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let path = |p: &str| tmp.path().join(p).to_str().expect("utf8").to_string();
     let (data, wm, agent) = (path("data"), path("wm"), path("agent"));
-    ok(lodac(&[
-        "dataset",
-        "make",
-        "--task",
-        "point_mass_risky",
-        "--policy",
-        "scripted",
-        "--stochastic",
-        "--transitions",
-        "400",
-        "--reference-episodes",
-        "2",
-        "--out",
-        &data,
-    ]));
+    ok(lodac(&args(
+        "dataset make --task point_mass_risky --policy scripted --stochastic --transitions 400 \
+         --reference-episodes 2",
+        &[("--out", &data)],
+    )));
     common::train_debug_world_model(&data, &wm);
-    let train = [
-        "agent",
-        "train",
-        "--algo",
-        "lodac",
-        "--world-model",
-        &wm,
-        "--preset",
-        "debug",
-        "--run-dir",
-        &agent,
-    ];
+    let train = args(
+        "agent train --algo lodac --preset debug",
+        &[("--world-model", &wm), ("--run-dir", &agent)],
+    );
     let out = ok(lodac(&train));
     assert!(
         stdout(&out).contains("20 updates (20 this run)"),

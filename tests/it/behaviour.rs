@@ -22,21 +22,10 @@ fn train(dir: &Path, extra: &[&str]) -> Output {
 
 fn train_steps(dir: &Path, steps: &str, extra: &[&str]) -> Output {
     let dir = dir.to_str().expect("utf-8 path");
-    let mut args = vec![
-        "-q",
-        "behaviour",
-        "train",
-        "--task",
-        "point_mass_risky",
-        "--steps",
-        steps,
-        "--preset",
-        "debug",
-        "--set",
-        "env.image_size=16",
-        "--run-dir",
-        dir,
-    ];
+    let mut args = common::args(
+        "-q behaviour train --task point_mass_risky --preset debug --set env.image_size=16",
+        &[("--steps", steps), ("--run-dir", dir)],
+    );
     args.extend_from_slice(extra);
     lodac(&args)
 }

@@ -2,7 +2,7 @@
 
 use crate::common;
 
-use common::{lodac, ok, stderr, stdout};
+use common::{args, lodac, ok, stderr, stdout};
 
 use std::path::Path;
 
@@ -316,23 +316,11 @@ fn dataset_make_is_valid_reproducible_and_calibrated() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let make = |name: &str| {
         let out_dir = tmp.path().join(name);
-        let out = lodac(&[
-            "dataset",
-            "make",
-            "--task",
-            "point_mass_risky",
-            "--policy",
-            "scripted",
-            "--transitions",
-            "450",
-            "--stochastic",
-            "--reference-episodes",
-            "3",
-            "--out",
-            out_dir.to_str().expect("utf8"),
-            "--set",
-            "env.image_size=32",
-        ]);
+        let out = lodac(&args(
+            "dataset make --task point_mass_risky --policy scripted --transitions 450 --stochastic \
+             --reference-episodes 3 --set env.image_size=32",
+            &[("--out", out_dir.to_str().expect("utf8"))],
+        ));
         assert!(out.status.success(), "{}", stderr(&out));
         out_dir
     };
@@ -421,16 +409,10 @@ fn bench_times_each_step_and_writes_the_shapes_the_peer_reads() {
     // The steps `cargo xtask bench` times, in its table's order.
     let listed = stdout(&ok(lodac(&["bench", "--list-steps"])));
     assert_eq!(
-        listed.lines().collect::<Vec<_>>(),
-        [
-            "world-model",
-            "lodac",
-            "lodac-neutral",
-            "lompo",
-            "combo",
-            "lodac-o",
-            "sac"
-        ],
+        listed.split_whitespace().collect::<Vec<_>>(),
+        "world-model lodac lodac-neutral lompo combo lodac-o sac"
+            .split_whitespace()
+            .collect::<Vec<_>>(),
         "{listed}"
     );
     for step in [

@@ -17,21 +17,10 @@ use sha2::{Digest, Sha256};
 /// rendered at 16 px: the datasets must render at their own 64 px.
 fn sac_run(root: &Path) -> PathBuf {
     let run = root.join("run");
-    ok(lodac(&[
-        "-q",
-        "behaviour",
-        "train",
-        "--task",
-        "point_mass_risky",
-        "--steps",
-        "300",
-        "--preset",
-        "debug",
-        "--set",
-        "env.image_size=16",
-        "--run-dir",
-        run.to_str().expect("utf-8"),
-    ]));
+    ok(lodac(&common::args(
+        "-q behaviour train --task point_mass_risky --steps 300 --preset debug --set env.image_size=16",
+        &[("--run-dir", run.to_str().expect("utf-8"))],
+    )));
     run
 }
 

@@ -327,22 +327,16 @@ fn a_given_dataset_folder_is_addressed_as_pipeline_dataset_dir_addresses_it() {
         .expect("a world model folder")
         .to_string();
     // Train only the world models: the given dataset's is the pipeline's.
-    ok(lodac(&[
-        "-q",
-        "experiment",
-        "run",
-        file_arg,
-        "--stage",
-        "dataset",
-    ]));
-    ok(lodac(&[
-        "-q",
-        "experiment",
-        "run",
-        file_arg,
-        "--stage",
-        "world-model",
-    ]));
+    for stage in ["dataset", "world-model"] {
+        ok(lodac(&[
+            "-q",
+            "experiment",
+            "run",
+            file_arg,
+            "--stage",
+            stage,
+        ]));
+    }
     assert!(
         Path::new(&wm).join("done.json").is_file(),
         "{wm} not trained"

@@ -101,20 +101,11 @@ fn experiment(runs_dir: &Path, subcommand: &str) -> Command {
 
 fn pipeline(runs_dir: &Path) -> Command {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_lodac"));
-    cmd.args([
-        "pipeline",
-        "--task",
-        "point_mass_risky",
-        "--dataset",
-        "medium",
-        "--algo",
-        ALGOS,
-        "--preset",
-        "debug",
-        "--quiet",
-        "--set",
-        &format!("run.runs_dir={}", runs_dir.display()),
-    ])
+    let runs = format!("run.runs_dir={}", runs_dir.display());
+    cmd.args(common::args(
+        "pipeline --task point_mass_risky --dataset medium --preset debug --quiet",
+        &[("--algo", ALGOS), ("--set", &runs)],
+    ))
     .current_dir(env!("CARGO_MANIFEST_DIR"))
     .stdout(Stdio::piped())
     .stderr(Stdio::piped());

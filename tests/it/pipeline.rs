@@ -12,19 +12,11 @@ use common::{lodac, ok, stdout};
 fn debug_pipeline_runs_every_stage_and_reuses_finished_ones() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let runs = format!("run.runs_dir={}", tmp.path().display());
-    let args = [
-        "pipeline",
-        "--task",
-        "point_mass_risky",
-        "--dataset",
-        "medium",
-        "--algo",
-        "lodac,lompo,combo,lodac-o",
-        "--preset",
-        "debug",
-        "--set",
-        &runs,
-    ];
+    let args = common::args(
+        "pipeline --task point_mass_risky --dataset medium --algo lodac,lompo,combo,lodac-o \
+         --preset debug",
+        &[("--set", &runs)],
+    );
     let first = stdout(&ok(lodac(&args)));
     for stage in [
         "behaviour",
@@ -248,22 +240,13 @@ fn a_given_dataset_folder_is_addressed_by_its_episodes() {
 fn two_pipelines_on_one_runs_dir_train_each_stage_once() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let runs = format!("run.runs_dir={}", tmp.path().display());
-    let args = [
-        "pipeline",
-        "--task",
-        "point_mass_risky",
-        "--dataset",
-        "mixed",
-        "--algo",
-        "lodac,lompo",
-        "--preset",
-        "debug",
-        "--set",
-        &runs,
-    ];
+    let args = common::args(
+        "pipeline --task point_mass_risky --dataset mixed --algo lodac,lompo --preset debug",
+        &[("--set", &runs)],
+    );
     let spawn = || {
         std::process::Command::new(env!("CARGO_BIN_EXE_lodac"))
-            .args(args)
+            .args(&args)
             .stdout(std::process::Stdio::piped())
             .stderr(std::process::Stdio::piped())
             .spawn()

@@ -4,7 +4,7 @@
 
 use crate::common;
 
-use common::{lodac, ok, stderr, stdout};
+use common::{args, lodac, ok, stderr, stdout};
 
 fn json(path: &std::path::Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).expect("read")).expect("json")
@@ -125,18 +125,10 @@ fn probes_a_world_model_and_an_agent() {
     );
 
     // The model's reward along an agent's evaluation episodes.
-    ok(lodac(&[
-        "agent",
-        "train",
-        "--algo",
-        "lompo",
-        "--world-model",
-        &wm,
-        "--preset",
-        "debug",
-        "--run-dir",
-        &agent,
-    ]));
+    ok(lodac(&args(
+        "agent train --algo lompo --preset debug",
+        &[("--world-model", &wm), ("--run-dir", &agent)],
+    )));
     let out = ok(lodac(&[
         "probe",
         "agent-reward",

@@ -20,6 +20,16 @@ pub fn lodac_injecting_nan<S: AsRef<std::ffi::OsStr>>(args: &[S], nan_at: Option
     cmd.output().expect("run lodac")
 }
 
+/// Command-line arguments: `words` split at whitespace (flags and plain values), then each
+/// `(flag, value)` of `with` (paths and other values that may hold spaces).
+pub fn args<'a>(words: &'a str, with: &[(&'a str, &'a str)]) -> Vec<&'a str> {
+    let mut all: Vec<&str> = words.split_whitespace().collect();
+    for (flag, value) in with {
+        all.extend([*flag, *value]);
+    }
+    all
+}
+
 /// Standard output as text.
 pub fn stdout(out: &Output) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
