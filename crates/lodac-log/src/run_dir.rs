@@ -195,8 +195,8 @@ impl RunDir {
         };
         dir.write("config.toml", config_toml)?;
         let simd = cpu_simd_level();
-        if resumed {
-            warn_on_another_cpu_type(root, simd);
+        if let Some(warning) = resumed.then(|| cpu_type_change(root, simd)).flatten() {
+            tracing::warn!("{warning}");
         }
         let run = serde_json::json!({
             "version": build.version,
@@ -439,16 +439,16 @@ fn cpuinfo_field(name: &str) -> Option<String> {
     })
 }
 
-/// A warning when a resumed run was last opened on a CPU of another [`cpu_simd_level`]: it goes on,
-/// but its numbers will not equal an uninterrupted run's.
-fn warn_on_another_cpu_type(root: &Path, simd: &str) {
-    if let Some(before) = recorded_cpu_simd(root).filter(|b| b != simd) {
-        tracing::warn!(
-            "{}: last run on a {before} CPU, resumed on a {simd} one: from here its numbers differ in \
-             their last bits from a run that stays on one CPU type (docs/reproducibility.md)",
-            root.display()
-        );
-    }
+/// The warning for a resumed run last opened on a CPU of another [`cpu_simd_level`] than `simd`
+/// (none for the same level, or a run that did not record one): it goes on, but its numbers will
+/// not equal an uninterrupted run's.
+fn cpu_type_change(root: &Path, simd: &str) -> Option<String> {
+    let before = recorded_cpu_simd(root).filter(|b| b != simd)?;
+    Some(format!(
+        "{}: last run on a {before} CPU, resumed on a {simd} one: from here its numbers differ in \
+         their last bits from a run that stays on one CPU type (docs/reproducibility.md)",
+        root.display()
+    ))
 }
 
 /// The `cpu_simd` of the run's `run.json`, if it has one (runs written before it was recorded do not).
@@ -505,6 +505,23 @@ mod tests {
         let err = RunDir::open(&root, Reuse::Refuse, CONFIG, "lodac x", &build()).expect_err("no");
         assert!(matches!(err, RunDirError::NotEmpty(_)), "{err}");
         assert!(err.to_string().contains("--resume") && err.to_string().contains("--force"));
+    }
+
+    #[test]
+    fn a_resume_on_another_cpu_type_is_warned_about_and_one_on_the_same_type_is_not() {
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let root = tmp.path();
+        // No run.json yet, or one written before `cpu_simd` was recorded: nothing to compare.
+        assert_eq!(cpu_type_change(root, "x86-64-v4"), None);
+        fs::write(root.join("run.json"), r#"{"version": "0.1.0"}"#).expect("write");
+        assert_eq!(cpu_type_change(root, "x86-64-v4"), None);
+        fs::write(root.join("run.json"), r#"{"cpu_simd": "x86-64-v3"}"#).expect("write");
+        assert_eq!(cpu_type_change(root, "x86-64-v3"), None);
+        let warning = cpu_type_change(root, "x86-64-v4").expect("another level");
+        assert!(
+            warning.contains("x86-64-v3 CPU, resumed on a x86-64-v4 one"),
+            "{warning}"
+        );
     }
 
     #[test]
