@@ -1,0 +1,86 @@
+#!/usr/bin/env bash
+# How much of a walker_walk result is the agent's seed (issue #14: one seed of one model is not a
+# ranking). Trains each of ALGOS with each agent seed of SEEDS on the dataset's world model (the one
+# scripts/walker.sh trained, named by its pipeline record), two runs side by side on one thread each,
+# and evaluates every run on the same 100 episodes (the pipeline's evaluation seed, EVAL_SEED), so the
+# agents differ only in their training seed and their returns pair episode by episode. Seed 0 is the
+# pipeline's own run. Prints mean and CVaR_0.7 per run and the mean and spread over seeds.
+# Resumable: rerun the same command.
+#
+#   scripts/walker-seeds.sh                                       # LODAC, LODAC-neutral, seeds 1 2 on medium
+#   DATASET=expert_replay SEEDS="1 2 3" scripts/walker-seeds.sh
+#   ALGOS="lompo combo" scripts/walker-seeds.sh
+#
+# Runs go to runs/walker-seeds/<algo>-<dataset>-seed<N>, logs to runs/walker-logs/seeds-*.log.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+LODAC=${LODAC:-target/release/lodac}
+DATASET=${DATASET:-medium}
+ALGOS=${ALGOS:-"lodac lodac-neutral"}
+SEEDS=${SEEDS:-"1 2"}
+EVAL_SEED=${EVAL_SEED:-0}
+record=runs/walker-logs/$DATASET-seed$EVAL_SEED.json
+[[ -f "$record" ]] || { echo "walker-seeds.sh: no $record (run scripts/walker.sh for $DATASET first)" >&2; exit 1; }
+stage_dir() {
+  python3 -c 'import json,sys; print(next((s["dir"] for s in json.load(open(sys.argv[1]))["stages"] if s["stage"] == sys.argv[2]), ""))' "$record" "$1"
+}
+wm=$(stage_dir world_model)
+[[ -f "$wm/done.json" ]] || { echo "walker-seeds.sh: $record names no finished world model" >&2; exit 1; }
+
+# One run: train (or continue) ALGO with agent seed SEED, then its 100-episode evaluation.
+train_and_evaluate() {
+  local algo=$1 seed=$2
+  local run=runs/walker-seeds/$algo-$DATASET-seed$seed
+  local log=runs/walker-logs/seeds-$algo-$DATASET-seed$seed.log
+  [[ -f "$run/eval/report.json" ]] && return
+  local resume=()
+  [[ -f "$run/config.toml" ]] && resume=(--resume)
+  RAYON_NUM_THREADS=1 "$LODAC" agent train --algo "$algo" --world-model "$wm" --preset cpu \
+    --set run.seed="$seed" --set env.task=walker_walk --run-dir "$run" "${resume[@]}" >> "$log" 2>&1
+  RAYON_NUM_THREADS=1 "$LODAC" eval --run "$run" --episodes 100 --seed "$EVAL_SEED" --no-gif >> "$log" 2>&1
+}
+
+mkdir -p runs/walker-seeds runs/walker-logs
+jobs=()
+for seed in $SEEDS; do
+  for algo in $ALGOS; do jobs+=("$algo $seed"); done
+done
+# Two at a time (the machine's two cores), each waited for: a failed run stops the script.
+for ((i = 0; i < ${#jobs[@]}; i += 2)); do
+  pids=()
+  for job in "${jobs[@]:i:2}"; do
+    echo "walker-seeds.sh: $job ($(date -u))"
+    # shellcheck disable=SC2086
+    train_and_evaluate $job &
+    pids+=($!)
+  done
+  for pid in "${pids[@]}"; do wait "$pid"; done
+done
+
+python3 - "$record" "$DATASET" "$ALGOS" "$SEEDS" <<'PY'
+import json, os, statistics, sys
+record, dataset, algos, seeds = sys.argv[1], sys.argv[2], sys.argv[3].split(), sys.argv[4].split()
+stages = {s["stage"]: s["dir"] for s in json.load(open(record))["stages"]}
+def summary(run):
+    path = f"{run}/eval/report.json"
+    if not os.path.isfile(path):
+        return None
+    return {x["reward"]: x["summary"] for x in json.load(open(path))["results"]}
+print(f"{dataset}: 100-episode evaluations (the same episodes) by agent seed; seed 0 is the pipeline's run")
+print(f"{'algo':<14} {'seed':>4}  {'stochastic mean':>15}  {'CVaR_0.7':>8}  {'deterministic mean':>18}  {'CVaR_0.7':>8}")
+for algo in algos:
+    runs = [("0", stages.get(f"agent:{algo}", ""))] + [(s, f"runs/walker-seeds/{algo}-{dataset}-seed{s}") for s in seeds]
+    got = []
+    for seed, run in runs:
+        r = summary(run) if run else None
+        if r is None:
+            print(f"{algo:<14} {seed:>4}  {'not evaluated':>15}")
+            continue
+        s, d = r["stochastic"], r["deterministic"]
+        got.append((s["mean"], s["cvar_0_7"]))
+        print(f"{algo:<14} {seed:>4}  {s['mean']:>15.1f}  {s['cvar_0_7']:>8.1f}  {d['mean']:>18.1f}  {d['cvar_0_7']:>8.1f}")
+    if len(got) > 1:
+        m = [g[0] for g in got]; c = [g[1] for g in got]
+        print(f"{algo:<14} {'all':>4}  {statistics.mean(m):>9.1f} ± {statistics.stdev(m):<4.1f}  {statistics.mean(c):>5.1f} ± {statistics.stdev(c):.1f}   (mean ± standard deviation over {len(got)} seeds)")
+PY
