@@ -970,11 +970,51 @@ pub fn run(args: PipelineArgs) -> anyhow::Result<()> {
     }
     let result = run_pipeline(&args)?;
     if let Some(path) = &args.record {
-        lodac_core::fs::atomic_write(path, serde_json::to_string_pretty(&result)?)
+        let previous = std::fs::read_to_string(path)
+            .ok()
+            .and_then(|text| serde_json::from_str(&text).ok());
+        let record = with_made_times(serde_json::to_value(&result)?, previous.as_ref());
+        lodac_core::fs::atomic_write(path, serde_json::to_string_pretty(&record)?)
             .with_context(|| format!("writing {}", path.display()))?;
     }
     print_result(&result);
     Ok(())
+}
+
+/// The record of `--record` with each stage's `made_secs`: the seconds it took when it was made, this
+/// invocation's `secs` for a stage made now, and for a reused one the `made_secs` of the same stage in
+/// the same folder in the `previous` record at that path (absent if none has it), so that rerunning a
+/// finished pipeline keeps the stage times in its record.
+fn with_made_times(
+    mut record: serde_json::Value,
+    previous: Option<&serde_json::Value>,
+) -> serde_json::Value {
+    let made_before = |stage: &serde_json::Value| {
+        previous?.get("stages")?.as_array()?.iter().find_map(|old| {
+            let same = old.get("stage") == stage.get("stage") && old.get("dir") == stage.get("dir");
+            let made = match old.get("made_secs") {
+                Some(made) => made.clone(),
+                None if old.get("reused") == Some(&serde_json::Value::Bool(false)) => {
+                    old.get("secs")?.clone()
+                }
+                None => return None,
+            };
+            same.then_some(made)
+        })
+    };
+    if let Some(stages) = record.get_mut("stages").and_then(|s| s.as_array_mut()) {
+        for stage in stages {
+            let made = if stage.get("reused") == Some(&serde_json::Value::Bool(false)) {
+                stage.get("secs").cloned()
+            } else {
+                made_before(stage)
+            };
+            if let (Some(made), Some(fields)) = (made, stage.as_object_mut()) {
+                fields.insert("made_secs".into(), made);
+            }
+        }
+    }
+    record
 }
 
 /// Arguments of `lodac quickstart`.
@@ -1039,6 +1079,38 @@ pub fn quickstart(args: QuickstartArgs) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_rerun_keeps_the_times_of_the_stages_it_reused() {
+        let stage = |name: &str, dir: &str, reused: bool, secs: f64| serde_json::json!({"stage": name, "dir": dir, "reused": reused, "secs": secs});
+        let first = serde_json::json!({"stages": [
+            stage("world_model", "runs/wm-a", false, 1952.0),
+            stage("agent:lodac", "runs/agent-a", false, 4262.0),
+        ]});
+        let first = with_made_times(first, None);
+        assert_eq!(first["stages"][0]["made_secs"], 1952.0);
+        assert_eq!(first["stages"][1]["made_secs"], 4262.0);
+        // All reused: the made times carry over; a stage in another folder gets none; a reused
+        // stage without a previous record has none either.
+        let second = serde_json::json!({"stages": [
+            stage("world_model", "runs/wm-a", true, 0.0),
+            stage("agent:lodac", "runs/agent-b", true, 0.0),
+        ]});
+        let second = with_made_times(second, Some(&first));
+        assert_eq!(second["stages"][0]["made_secs"], 1952.0);
+        assert!(second["stages"][1].get("made_secs").is_none());
+        assert!(
+            with_made_times(second.clone(), None)["stages"][1]
+                .get("made_secs")
+                .is_none()
+        );
+        // A third rerun still has them (from `made_secs`, the second record's `secs` being 0).
+        let third = serde_json::json!({"stages": [stage("world_model", "runs/wm-a", true, 0.0)]});
+        assert_eq!(
+            with_made_times(third, Some(&second))["stages"][0]["made_secs"],
+            1952.0
+        );
+    }
 
     #[test]
     fn a_reused_stage_made_by_another_commit_is_named() {

@@ -12,12 +12,18 @@ use common::{lodac, ok, stdout};
 fn debug_pipeline_runs_every_stage_and_reuses_finished_ones() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let runs = format!("run.runs_dir={}", tmp.path().display());
+    let record = tmp.path().join("record.json");
+    let record_arg = record.to_str().expect("utf8");
     let args = common::args(
         "pipeline --task point_mass_risky --dataset medium --algo lodac,lompo,combo,lodac-o \
          --preset debug",
-        &[("--set", &runs)],
+        &[("--set", &runs), ("--record", record_arg)],
     );
+    let read_record = || -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(&record).expect("record")).expect("json")
+    };
     let first = stdout(&ok(lodac(&args)));
+    let first_record = read_record();
     for stage in [
         "behaviour",
         "dataset",
@@ -38,6 +44,22 @@ fn debug_pipeline_runs_every_stage_and_reuses_finished_ones() {
 
     let second = stdout(&ok(lodac(&args)));
     assert_eq!(second.matches("(reused)").count(), 11, "{second}");
+    // The rerun's record keeps the time each stage took when it was made.
+    let (made, kept) = (&first_record["stages"], &read_record()["stages"]);
+    for (a, b) in made
+        .as_array()
+        .expect("stages")
+        .iter()
+        .zip(kept.as_array().expect("stages"))
+    {
+        assert_eq!(
+            (&a["reused"], &b["reused"]),
+            (&false.into(), &true.into()),
+            "{b}"
+        );
+        assert_eq!(a["made_secs"], a["secs"], "{a}");
+        assert_eq!(b["made_secs"], a["secs"], "{b}");
+    }
     // `--plan` addresses the same folders without running anything: every stage done, each folder
     // one the run printed.
     let plan = stdout(&ok(lodac(&[&args[..], &["--plan"]].concat())));
