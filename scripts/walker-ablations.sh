@@ -9,6 +9,7 @@
 #   ABLATIONS="alpha-lr-3e-3 cql-fixed-1" scripts/walker-ablations.sh
 #   PARALLEL=1 scripts/walker-ablations.sh       # all at once, one process and one rayon thread each
 #   DATASET=expert ABLATIONS="real-0.75" scripts/walker-ablations.sh
+#   PARALLEL=1 ABLATIONS="cql-fixed-5 neutral-cql-fixed-5" scripts/walker-ablations.sh   # medium, session 25
 #
 # Logs and records: runs/walker-logs/<dataset>-seed0-<agent>-<ablation>.{log,json}.
 set -euo pipefail
@@ -57,6 +58,11 @@ declare -A SETTINGS=(
   [bc-2.5]="lodac.bc_alpha=2.5"
   [bc-10]="lodac.bc_alpha=10.0"
   [neutral-bc-2.5]="lodac.bc_alpha=2.5"
+  # Medium, Zen 5 series (session 25): the Lagrange rule switched the CQL penalty off within 5000
+  # updates (the gap stays below the threshold of 10) and LODAC went where the model's reward is
+  # wrong (correlation 0.27 five imagined steps on): a fixed weight 5 keeps it on, with its neutral
+  # twin for the CVaR-against-mean comparison.
+  [neutral-cql-fixed-5]="lodac.cql_lagrange=false lodac.cql_weight=5.0"
 )
 ABLATIONS=${ABLATIONS:-"soft-backup alpha-lr-3e-3 cql-fixed-1 neutral-alpha-lr-3e-3"}
 
