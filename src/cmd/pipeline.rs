@@ -989,32 +989,34 @@ fn with_made_times(
     mut record: serde_json::Value,
     previous: Option<&serde_json::Value>,
 ) -> serde_json::Value {
-    let made_before = |stage: &serde_json::Value| {
-        previous?.get("stages")?.as_array()?.iter().find_map(|old| {
-            let same = old.get("stage") == stage.get("stage") && old.get("dir") == stage.get("dir");
-            let made = match old.get("made_secs") {
-                Some(made) => made.clone(),
-                None if old.get("reused") == Some(&serde_json::Value::Bool(false)) => {
-                    old.get("secs")?.clone()
-                }
-                None => return None,
-            };
-            same.then_some(made)
-        })
-    };
+    let previous_stages = previous
+        .and_then(|p| p.get("stages"))
+        .and_then(|s| s.as_array());
     if let Some(stages) = record.get_mut("stages").and_then(|s| s.as_array_mut()) {
         for stage in stages {
-            let made = if stage.get("reused") == Some(&serde_json::Value::Bool(false)) {
-                stage.get("secs").cloned()
-            } else {
-                made_before(stage)
-            };
+            let made = made_time(stage).or_else(|| {
+                previous_stages?
+                    .iter()
+                    .find(|old| {
+                        old.get("stage") == stage.get("stage") && old.get("dir") == stage.get("dir")
+                    })
+                    .and_then(made_time)
+            });
             if let (Some(made), Some(fields)) = (made, stage.as_object_mut()) {
                 fields.insert("made_secs".into(), made);
             }
         }
     }
     record
+}
+
+/// A stage's time in a `--record`: its `made_secs`, or its `secs` if that invocation made it.
+fn made_time(stage: &serde_json::Value) -> Option<serde_json::Value> {
+    let made_now = stage.get("reused") == Some(&serde_json::Value::Bool(false));
+    stage
+        .get("made_secs")
+        .or_else(|| stage.get("secs").filter(|_| made_now))
+        .cloned()
 }
 
 /// Arguments of `lodac quickstart`.
