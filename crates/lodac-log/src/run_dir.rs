@@ -195,7 +195,7 @@ impl RunDir {
         };
         dir.write("config.toml", config_toml)?;
         let simd = cpu_simd_level();
-        if let Some(warning) = resumed.then(|| cpu_type_change(root, simd)).flatten() {
+        if resumed && let Some(warning) = cpu_type_change(root, simd) {
             tracing::warn!("{warning}");
         }
         let run = serde_json::json!({
