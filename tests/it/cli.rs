@@ -409,7 +409,7 @@ fn bench_times_each_step_and_writes_the_shapes_the_peer_reads() {
     // The steps `cargo xtask bench` times, in its table's order.
     let listed = stdout(&ok(lodac(&["bench", "--list-steps"])));
     assert_eq!(
-        listed.split_whitespace().collect::<Vec<_>>(),
+        listed.lines().collect::<Vec<_>>(),
         "world-model lodac lodac-neutral lompo combo lodac-o sac"
             .split_whitespace()
             .collect::<Vec<_>>(),
