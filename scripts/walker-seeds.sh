@@ -10,8 +10,13 @@
 #   scripts/walker-seeds.sh                                       # LODAC, LODAC-neutral, seeds 1 2 on medium
 #   DATASET=expert_replay SEEDS="1 2 3" scripts/walker-seeds.sh
 #   ALGOS="lompo combo" scripts/walker-seeds.sh
+#   NAME=cql-fixed-5 SETS="lodac.cql_lagrange=false lodac.cql_weight=5.0" SEEDS="1 2 3" scripts/walker-seeds.sh
 #
-# Runs go to runs/walker-seeds/<algo>-<dataset>-seed<N>, logs to runs/walker-logs/seeds-*.log.
+# With NAME and SETS, every run takes the `--set` values of SETS on top of the `cpu` preset, and seed 0
+# is scripts/walker-ablations.sh's run of that name (runs/walker-logs/<dataset>-seed0-<algo>-<NAME>.json),
+# so the same settings go with every seed.
+#
+# Runs go to runs/walker-seeds/<algo>[-<NAME>]-<dataset>-seed<N>, logs to runs/walker-logs/seeds-*.log.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -20,6 +25,12 @@ DATASET=${DATASET:-medium}
 ALGOS=${ALGOS:-"lodac lodac-neutral"}
 SEEDS=${SEEDS:-"1 2"}
 EVAL_SEED=${EVAL_SEED:-0}
+NAME=${NAME:-}
+SETS=${SETS:-}
+[[ -n "$NAME" && -z "$SETS" ]] && { echo "walker-seeds.sh: NAME=$NAME without SETS (name the settings it stands for)" >&2; exit 1; }
+[[ -z "$NAME" && -n "$SETS" ]] && { echo "walker-seeds.sh: SETS without NAME (runs with other settings need their own name)" >&2; exit 1; }
+sets=()
+for kv in $SETS; do sets+=(--set "$kv"); done
 record=runs/walker-logs/$DATASET-seed$EVAL_SEED.json
 [[ -f "$record" ]] || { echo "walker-seeds.sh: no $record (run scripts/walker.sh for $DATASET first)" >&2; exit 1; }
 stage_dir() {
@@ -31,13 +42,14 @@ wm=$(stage_dir world_model)
 # One run: train (or continue) ALGO with agent seed SEED, then its 100-episode evaluation.
 train_and_evaluate() {
   local algo=$1 seed=$2
-  local run=runs/walker-seeds/$algo-$DATASET-seed$seed
-  local log=runs/walker-logs/seeds-$algo-$DATASET-seed$seed.log
+  local tag=$algo${NAME:+-$NAME}
+  local run=runs/walker-seeds/$tag-$DATASET-seed$seed
+  local log=runs/walker-logs/seeds-$tag-$DATASET-seed$seed.log
   [[ -f "$run/eval/report.json" ]] && return
   local resume=()
   [[ -f "$run/config.toml" ]] && resume=(--resume)
   RAYON_NUM_THREADS=1 "$LODAC" agent train --algo "$algo" --world-model "$wm" --preset cpu \
-    --set run.seed="$seed" --set env.task=walker_walk --run-dir "$run" "${resume[@]}" >> "$log" 2>&1
+    --set run.seed="$seed" --set env.task=walker_walk "${sets[@]}" --run-dir "$run" "${resume[@]}" >> "$log" 2>&1
   RAYON_NUM_THREADS=1 "$LODAC" eval --run "$run" --episodes 100 --seed "$EVAL_SEED" --no-gif >> "$log" 2>&1
 }
 
@@ -58,29 +70,36 @@ for ((i = 0; i < ${#jobs[@]}; i += 2)); do
   for pid in "${pids[@]}"; do wait "$pid"; done
 done
 
-python3 - "$record" "$DATASET" "$ALGOS" "$SEEDS" <<'PY'
+python3 - "$record" "$DATASET" "$ALGOS" "$SEEDS" "$NAME" <<'PY'
 import json, os, statistics, sys
-record, dataset, algos, seeds = sys.argv[1], sys.argv[2], sys.argv[3].split(), sys.argv[4].split()
-stages = {s["stage"]: s["dir"] for s in json.load(open(record))["stages"]}
+record, dataset, algos, seeds, name = sys.argv[1], sys.argv[2], sys.argv[3].split(), sys.argv[4].split(), sys.argv[5]
+def stage_dirs(path):
+    if not os.path.isfile(path):
+        return {}
+    return {s["stage"]: s["dir"] for s in json.load(open(path))["stages"]}
+stages = stage_dirs(record)
 def summary(run):
     path = f"{run}/eval/report.json"
     if not os.path.isfile(path):
         return None
     return {x["reward"]: x["summary"] for x in json.load(open(path))["results"]}
-print(f"{dataset}: 100-episode evaluations (the same episodes) by agent seed; seed 0 is the pipeline's run")
-print(f"{'algo':<14} {'seed':>4}  {'stochastic mean':>15}  {'CVaR_0.7':>8}  {'deterministic mean':>18}  {'CVaR_0.7':>8}")
+where = f"scripts/walker-ablations.sh's {name}" if name else "the pipeline's"
+print(f"{dataset}: 100-episode evaluations (the same episodes) by agent seed; seed 0 is {where} run")
+print(f"{'algo':<26} {'seed':>4}  {'stochastic mean':>15}  {'CVaR_0.7':>8}  {'deterministic mean':>18}  {'CVaR_0.7':>8}")
 for algo in algos:
-    runs = [("0", stages.get(f"agent:{algo}", ""))] + [(s, f"runs/walker-seeds/{algo}-{dataset}-seed{s}") for s in seeds]
+    tag = f"{algo}-{name}" if name else algo
+    own = stage_dirs(record.replace(".json", f"-{tag}.json")) if name else stages
+    runs = [("0", own.get(f"agent:{algo}", ""))] + [(s, f"runs/walker-seeds/{tag}-{dataset}-seed{s}") for s in seeds]
     got = []
     for seed, run in runs:
         r = summary(run) if run else None
         if r is None:
-            print(f"{algo:<14} {seed:>4}  {'not evaluated':>15}")
+            print(f"{tag:<26} {seed:>4}  {'not evaluated':>15}")
             continue
         s, d = r["stochastic"], r["deterministic"]
         got.append((s["mean"], s["cvar_0_7"]))
-        print(f"{algo:<14} {seed:>4}  {s['mean']:>15.1f}  {s['cvar_0_7']:>8.1f}  {d['mean']:>18.1f}  {d['cvar_0_7']:>8.1f}")
+        print(f"{tag:<26} {seed:>4}  {s['mean']:>15.1f}  {s['cvar_0_7']:>8.1f}  {d['mean']:>18.1f}  {d['cvar_0_7']:>8.1f}")
     if len(got) > 1:
         m = [g[0] for g in got]; c = [g[1] for g in got]
-        print(f"{algo:<14} {'all':>4}  {statistics.mean(m):>9.1f} ± {statistics.stdev(m):<4.1f}  {statistics.mean(c):>5.1f} ± {statistics.stdev(c):.1f}   (mean ± standard deviation over {len(got)} seeds)")
+        print(f"{tag:<26} {'all':>4}  {statistics.mean(m):>9.1f} ± {statistics.stdev(m):<4.1f}  {statistics.mean(c):>5.1f} ± {statistics.stdev(c):.1f}   (mean ± standard deviation over {len(got)} seeds)")
 PY
