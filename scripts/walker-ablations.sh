@@ -10,6 +10,7 @@
 #   PARALLEL=1 scripts/walker-ablations.sh       # all at once, one process and one rayon thread each
 #   DATASET=expert ABLATIONS="real-0.75" scripts/walker-ablations.sh
 #   PARALLEL=1 ABLATIONS="cql-fixed-5 neutral-cql-fixed-5" scripts/walker-ablations.sh   # medium, session 25
+#   PARALLEL=1 ABLATIONS="penalty-5 neutral-penalty-5" scripts/walker-ablations.sh       # medium, session 26
 #
 # Logs and records: runs/walker-logs/<dataset>-seed0-<agent>-<ablation>.{log,json}.
 set -euo pipefail
@@ -63,6 +64,13 @@ declare -A SETTINGS=(
   # wrong (correlation 0.27 five imagined steps on): a fixed weight 5 keeps it on, with its neutral
   # twin for the CVaR-against-mean comparison.
   [neutral-cql-fixed-5]="lodac.cql_lagrange=false lodac.cql_weight=5.0"
+  # Medium, Zen 5 series (session 26): LOMPO's uncertainty penalty on the synthetic rewards
+  # (r - 5 std_k log p_k, LOMPO's lambda), not in the paper as written: along LODAC's episodes the
+  # model's reward is wrong where LOMPO's, trained on penalised rewards in the same model, is right
+  # (agent-reward correlation 0.27 against 0.65 five steps on), and a fixed CQL weight drove the
+  # critic's values apart instead (gap -83 and quantile spread 117 by 4000 updates).
+  [penalty-5]="lodac.penalty_lambda=5.0"
+  [neutral-penalty-5]="lodac.penalty_lambda=5.0"
 )
 ABLATIONS=${ABLATIONS:-"soft-backup alpha-lr-3e-3 cql-fixed-1 neutral-alpha-lr-3e-3"}
 

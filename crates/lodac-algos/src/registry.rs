@@ -98,8 +98,8 @@ impl AlgoConfigs<'_> {
     }
 
     /// The agent of `algo` for features of `feat_dim` and actions of `action_dim`, its parameters and
-    /// streams from `seeds`. Also returns LOMPO's reward penalty `lambda` for the synthetic rollouts
-    /// (0 for the other algorithms).
+    /// streams from `seeds`. Also returns the reward penalty `lambda` for the synthetic rollouts
+    /// (LOMPO's, LODAC's when `lodac.penalty_lambda` is set; 0 for the other algorithms).
     ///
     /// # Errors
     /// If the algorithm's config is invalid or a dimension is 0.
@@ -122,10 +122,16 @@ impl AlgoConfigs<'_> {
         }
         let dims = (feat_dim, action_dim);
         Ok(match algo {
-            Algo::Lodac => (boxed::<Lodac>(self.lodac, dims, seeds, device)?, 0.0),
+            Algo::Lodac => (
+                boxed::<Lodac>(self.lodac, dims, seeds, device)?,
+                self.lodac.penalty_lambda,
+            ),
             Algo::LodacNeutral => {
                 let neutral = lodac_neutral(self.lodac);
-                (boxed::<Lodac>(&neutral, dims, seeds, device)?, 0.0)
+                (
+                    boxed::<Lodac>(&neutral, dims, seeds, device)?,
+                    neutral.penalty_lambda,
+                )
             }
             Algo::Lompo => (
                 boxed::<Lompo>(self.lompo, dims, seeds, device)?,

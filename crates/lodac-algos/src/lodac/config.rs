@@ -189,6 +189,19 @@ pub struct LodacConfig {
     #[serde(skip_serializing_if = "Option::is_none")]
     #[schemars(range(min = 0.0, max = 1000000.0))]
     pub bc_alpha: Option<f64>,
+    /// LOMPO's model-uncertainty penalty on the synthetic rewards, `r - lambda * std_k log p_k(z')`
+    /// over the world model's ensemble heads, applied when rollouts are stored in `B_synthetic`
+    /// (LOMPO `lmbd`: 5; ANCHORS.md 1.5). **Not in the paper as written**, whose section 5.1 stores
+    /// the reward estimator's rewards; 0 (the default) leaves them so. Why it exists: along LODAC's
+    /// own walker episodes the model's reward is far from the true one while LOMPO's, trained on
+    /// penalised rewards in the same model, follows it (`lodac probe agent-reward`, docs/walker.md),
+    /// and the paper builds its latent model and data generation on LOMPO's (Rafailov et al. 2021).
+    ///
+    /// Left out of the stored `config.toml` at its default, so that runs made before the key keep
+    /// their stage addresses.
+    #[serde(skip_serializing_if = "lodac_core::config::is_default")]
+    #[schemars(range(min = 0.0, max = 1000.0))]
+    pub penalty_lambda: f32,
 }
 
 impl Default for LodacConfig {
@@ -228,6 +241,7 @@ impl Default for LodacConfig {
             batch_real: 128,
             batch_synthetic: 128,
             bc_alpha: None,
+            penalty_lambda: 0.0,
         }
     }
 }
@@ -303,6 +317,13 @@ impl LodacConfig {
                 "lodac.bc_alpha = {a} must be > 0 (omit the key for no imitation term)"
             ));
         }
+        crate::shared::check_range(
+            "lodac.penalty_lambda",
+            self.penalty_lambda.into(),
+            0.0,
+            1000.0,
+            false,
+        )?;
         Ok(())
     }
 }

@@ -48,7 +48,8 @@ pub struct OfflineRun<'a> {
     /// The environment of the evaluations during training (reward as the dataset's: stochastic or
     /// not).
     pub eval_env: EnvConfig,
-    /// LOMPO's reward penalty `lambda` on synthetic rewards (0 for the other agents).
+    /// The reward penalty `lambda` on synthetic rewards (LOMPO's, or `lodac.penalty_lambda`; 0 for the
+    /// other agents).
     pub penalty_lambda: f32,
     /// The run directory.
     pub dir: PathBuf,

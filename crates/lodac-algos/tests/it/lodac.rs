@@ -635,6 +635,14 @@ fn invalid_settings_are_rejected_by_name() {
         let err = bad.validate().expect_err("bc_alpha");
         assert!(err.contains("lodac.bc_alpha"), "{err}");
     }
+    for penalty_lambda in [-1.0, f32::NAN, 2000.0] {
+        let bad = LodacConfig {
+            penalty_lambda,
+            ..LodacConfig::default()
+        };
+        let err = bad.validate().expect_err("penalty_lambda");
+        assert!(err.contains("lodac.penalty_lambda"), "{err}");
+    }
     let toml_like = serde_json::json!({"lodac_typo": 1});
     assert!(serde_json::from_value::<LodacConfig>(toml_like).is_err());
 }
@@ -665,4 +673,51 @@ fn config_defaults_round_trip_and_partial_sections_fill_in_defaults() {
         ..d
     };
     assert_eq!(common::json_round_trip(&with).bc_alpha, Some(2.5));
+    // So did the reward penalty: at its default 0 it is not written either.
+    assert!(written.get("penalty_lambda").is_none(), "{written}");
+    let with = LodacConfig {
+        penalty_lambda: 5.0,
+        ..LodacConfig::default()
+    };
+    assert_eq!(common::json_round_trip(&with).penalty_lambda, 5.0);
+}
+
+/// `lodac.penalty_lambda` reaches the Algorithm 1 driver for LODAC and its neutral twin (the value the
+/// registry hands back is what `push_rollout` subtracts), and only LOMPO's own lambda for LOMPO.
+#[test]
+fn registry_hands_the_lodac_reward_penalty_to_the_driver() {
+    use lodac_algos::combo::ComboConfig;
+    use lodac_algos::lodac_o::LodacOConfig;
+    use lodac_algos::lompo::LompoConfig;
+    use lodac_algos::registry::{Algo, AlgoConfigs};
+    let lodac = LodacConfig {
+        penalty_lambda: 2.5,
+        ..LodacConfig::default()
+    };
+    let (lompo, combo, lodac_o) = (
+        LompoConfig::default(),
+        ComboConfig::default(),
+        LodacOConfig::default(),
+    );
+    let configs = AlgoConfigs {
+        lodac: &lodac,
+        lompo: &lompo,
+        combo: &combo,
+        lodac_o: &lodac_o,
+    };
+    let _g = common::rng_lock();
+    let lambda = |algo| {
+        let built = configs.build(algo, (4, 2), &SeedTree::new(0), &default_device());
+        built.map(|(_, lambda)| lambda).expect("built")
+    };
+    assert_eq!(lambda(Algo::Lodac), 2.5);
+    assert_eq!(lambda(Algo::LodacNeutral), 2.5);
+    assert_eq!(lambda(Algo::Lompo), lompo.penalty_lambda);
+    assert_eq!(lambda(Algo::Combo), 0.0);
+    let plain = AlgoConfigs {
+        lodac: &LodacConfig::default(),
+        ..configs
+    };
+    let built = plain.build(Algo::Lodac, (4, 2), &SeedTree::new(0), &default_device());
+    assert_eq!(built.map(|(_, lambda)| lambda).expect("built"), 0.0);
 }
