@@ -62,13 +62,15 @@ declare -A SETTINGS=(
   # Medium, Zen 5 series (session 25): the Lagrange rule switched the CQL penalty off within 5000
   # updates (the gap stays below the threshold of 10) and LODAC went where the model's reward is
   # wrong (correlation 0.27 five imagined steps on): a fixed weight 5 keeps it on, with its neutral
-  # twin for the CVaR-against-mean comparison.
+  # twin for the CVaR-against-mean comparison. Result: both lower (122.8 / 54.9, 139.2 / 60.6), the
+  # critic's values part without bound (docs/walker.md).
   [neutral-cql-fixed-5]="lodac.cql_lagrange=false lodac.cql_weight=5.0"
   # Medium, Zen 5 series (session 26): LOMPO's uncertainty penalty on the synthetic rewards
   # (r - 5 std_k log p_k, LOMPO's lambda), not in the paper as written: along LODAC's episodes the
   # model's reward is wrong where LOMPO's, trained on penalised rewards in the same model, is right
   # (agent-reward correlation 0.27 against 0.65 five steps on), and a fixed CQL weight drove the
-  # critic's values apart instead (gap -83 and quantile spread 117 by 4000 updates).
+  # critic's values apart instead (gap -1265 and quantile spread 1492 at 20K updates). Result: inside
+  # the agent seed's spread (LODAC 150.3 / 79.5, LODAC-neutral 178.0 / 100.2; docs/walker.md).
   [penalty-5]="lodac.penalty_lambda=5.0"
   [neutral-penalty-5]="lodac.penalty_lambda=5.0"
 )
