@@ -196,6 +196,8 @@ pub struct LodacConfig {
     /// own walker episodes the model's reward is far from the true one while LOMPO's, trained on
     /// penalised rewards in the same model, follows it (`lodac probe agent-reward`, docs/walker.md),
     /// and the paper builds its latent model and data generation on LOMPO's (Rafailov et al. 2021).
+    /// Measured on walker's medium data (session 26): 5 moved LODAC by +3.4 / -3.4 (mean / CVaR_0.7),
+    /// inside the agent seed's spread, so the `cpu` preset leaves it at 0.
     ///
     /// Left out of the stored `config.toml` at its default, so that runs made before the key keep
     /// their stage addresses.
