@@ -706,18 +706,17 @@ fn registry_hands_the_lodac_reward_penalty_to_the_driver() {
         lodac_o: &lodac_o,
     };
     let _g = common::rng_lock();
-    let lambda = |algo| {
+    let lambda = |configs: &AlgoConfigs, algo| {
         let built = configs.build(algo, (4, 2), &SeedTree::new(0), &default_device());
         built.map(|(_, lambda)| lambda).expect("built")
     };
-    assert_eq!(lambda(Algo::Lodac), 2.5);
-    assert_eq!(lambda(Algo::LodacNeutral), 2.5);
-    assert_eq!(lambda(Algo::Lompo), lompo.penalty_lambda);
-    assert_eq!(lambda(Algo::Combo), 0.0);
+    assert_eq!(lambda(&configs, Algo::Lodac), 2.5);
+    assert_eq!(lambda(&configs, Algo::LodacNeutral), 2.5);
+    assert_eq!(lambda(&configs, Algo::Lompo), lompo.penalty_lambda);
+    assert_eq!(lambda(&configs, Algo::Combo), 0.0);
     let plain = AlgoConfigs {
         lodac: &LodacConfig::default(),
         ..configs
     };
-    let built = plain.build(Algo::Lodac, (4, 2), &SeedTree::new(0), &default_device());
-    assert_eq!(built.map(|(_, lambda)| lambda).expect("built"), 0.0);
+    assert_eq!(lambda(&plain, Algo::Lodac), 0.0);
 }
