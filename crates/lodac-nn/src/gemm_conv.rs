@@ -519,7 +519,7 @@ fn flex_conv_transposed_grads(
 }
 
 /// GEMM convolutions as a burn backend extension: implemented on burn's CPU backend (`Flex`) and,
-/// with their backward pass, under autodiff.
+/// with their backward pass ([`GemmConvBackward`], on `Flex` too), under autodiff.
 #[backend_extension(Flex, Autodiff)]
 pub trait GemmConvBackend: Backend {
     /// Convolution, `x [N, C, H, W]`, `weight [Co, C, k, k]`, `bias [Co]` -> `[N, Co, Ho, Wo]`; or,
@@ -532,36 +532,6 @@ pub trait GemmConvBackend: Backend {
         stride: usize,
         transposed: bool,
     ) -> FloatTensor<Self>;
-
-    /// Input gradient of [`gemm_conv2d`](Self::gemm_conv2d): `dy [N, Co, Ho, Wo]`,
-    /// `weight [Co, C, k, k]` -> `[N, C, height, width]`. Not differentiable.
-    fn gemm_conv2d_input_grad(
-        dy: FloatTensor<Self>,
-        weight: FloatTensor<Self>,
-        stride: usize,
-        height: usize,
-        width: usize,
-    ) -> FloatTensor<Self>;
-
-    /// Weight gradient of [`gemm_conv2d`](Self::gemm_conv2d): `x [N, C, H, W]`,
-    /// `dy [N, Co, Ho, Wo]` -> `[Co, C, kernel, kernel]`. Not differentiable.
-    fn gemm_conv2d_weight_grad(
-        x: FloatTensor<Self>,
-        dy: FloatTensor<Self>,
-        kernel: usize,
-        stride: usize,
-    ) -> FloatTensor<Self>;
-
-    /// Input and weight gradients of the transposed [`gemm_conv2d`](Self::gemm_conv2d) of
-    /// `x [N, Cin, h, w]` by `weight [Cin, Cout, k, k]`, from its output gradient
-    /// `dy [N, Cout, H, W]`: `(dx [N, Cin, h, w], dweight [Cin, Cout, k, k])`, sharing one im2col
-    /// of `dy` ([`conv_forward_and_weight_grad`]). Not differentiable.
-    fn gemm_conv2d_transposed_grads(
-        dy: FloatTensor<Self>,
-        x: FloatTensor<Self>,
-        weight: FloatTensor<Self>,
-        stride: usize,
-    ) -> (FloatTensor<Self>, FloatTensor<Self>);
 }
 
 impl GemmConvBackend for Flex {
@@ -582,34 +552,6 @@ impl GemmConvBackend for Flex {
         let cout = bias.shape().dims::<1>()[0];
         Flex::float_add(y, Flex::float_reshape(bias, [1, cout, 1, 1].into()))
     }
-
-    fn gemm_conv2d_input_grad(
-        dy: FloatTensor<Self>,
-        weight: FloatTensor<Self>,
-        stride: usize,
-        height: usize,
-        width: usize,
-    ) -> FloatTensor<Self> {
-        flex_conv_input_grad(dy, weight, stride, height, width)
-    }
-
-    fn gemm_conv2d_weight_grad(
-        x: FloatTensor<Self>,
-        dy: FloatTensor<Self>,
-        kernel: usize,
-        stride: usize,
-    ) -> FloatTensor<Self> {
-        flex_conv_weight_grad(x, dy, kernel, stride)
-    }
-
-    fn gemm_conv2d_transposed_grads(
-        dy: FloatTensor<Self>,
-        x: FloatTensor<Self>,
-        weight: FloatTensor<Self>,
-        stride: usize,
-    ) -> (FloatTensor<Self>, FloatTensor<Self>) {
-        flex_conv_transposed_grads(dy, x, weight, stride)
-    }
 }
 
 /// The backward pass of both GEMM convolutions. State: the checkpointed `x` and `weight`, and the
@@ -620,7 +562,7 @@ struct GemmConvBackward {
     transposed: bool,
 }
 
-impl<B: Backend + GemmConvBackend> Backward<B, 3> for GemmConvBackward {
+impl Backward<Flex, 3> for GemmConvBackward {
     type State = (NodeId, NodeId, usize);
 
     fn backward(
@@ -630,10 +572,10 @@ impl<B: Backend + GemmConvBackend> Backward<B, 3> for GemmConvBackward {
         checkpointer: &mut Checkpointer,
     ) {
         let [node_x, node_w, node_b] = ops.parents;
-        let grad = grads.consume::<B>(&ops.node);
+        let grad = grads.consume::<Flex>(&ops.node);
         let (x_state, w_state, stride) = ops.state;
-        let x = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(x_state);
-        let w = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(w_state);
+        let x = checkpointer.retrieve_node_output::<FloatTensor<Flex>>(x_state);
+        let w = checkpointer.retrieve_node_output::<FloatTensor<Flex>>(w_state);
         let [batch, _, h, wd] = x.shape().dims::<4>();
         let [w0, w1, k, _] = w.shape().dims::<4>();
         // A convolution's weight is [Co, C, k, k]; a transposed one's is [Cin, Cout, k, k] and it is
@@ -642,38 +584,37 @@ impl<B: Backend + GemmConvBackend> Backward<B, 3> for GemmConvBackward {
         // are wanted, they share the im2col of `grad`.
         match (&node_x, &node_w) {
             (Some(nx), Some(nw)) if self.transposed => {
-                let (dx, dw) = B::gemm_conv2d_transposed_grads(grad.clone(), x, w, stride);
-                grads.register::<B>(nx.id, dx);
-                grads.register::<B>(nw.id, dw);
+                let (dx, dw) = flex_conv_transposed_grads(grad.clone(), x, w, stride);
+                grads.register::<Flex>(nx.id, dx);
+                grads.register::<Flex>(nw.id, dw);
             }
             _ => {
                 if let Some(node) = &node_x {
                     let dx = if self.transposed {
-                        let zero = B::float_zeros([w0].into(), &w.device(), w.dtype().into());
-                        B::gemm_conv2d(grad.clone(), w.clone(), zero, stride, false)
+                        flex_conv_forward(grad.clone(), w.clone(), None, stride)
                     } else {
-                        B::gemm_conv2d_input_grad(grad.clone(), w.clone(), stride, h, wd)
+                        flex_conv_input_grad(grad.clone(), w.clone(), stride, h, wd)
                     };
-                    grads.register::<B>(node.id, dx);
+                    grads.register::<Flex>(node.id, dx);
                 }
                 if let Some(node) = &node_w {
                     let dw = if self.transposed {
-                        B::gemm_conv2d_weight_grad(grad.clone(), x, k, stride)
+                        flex_conv_weight_grad(grad.clone(), x, k, stride)
                     } else {
-                        B::gemm_conv2d_weight_grad(x, grad.clone(), k, stride)
+                        flex_conv_weight_grad(x, grad.clone(), k, stride)
                     };
-                    grads.register::<B>(node.id, dw);
+                    grads.register::<Flex>(node.id, dw);
                 }
             }
         }
         if let Some(node) = node_b {
             let channels = if self.transposed { w1 } else { w0 };
-            grads.register::<B>(node.id, bias_grad::<B>(grad, batch, channels));
+            grads.register::<Flex>(node.id, bias_grad(grad, batch, channels));
         }
     }
 }
 
-impl<B: Backend + GemmConvBackend, C: CheckpointStrategy> GemmConvBackend for Autodiff<B, C> {
+impl<C: CheckpointStrategy> GemmConvBackend for Autodiff<Flex, C> {
     fn gemm_conv2d(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
@@ -681,105 +622,39 @@ impl<B: Backend + GemmConvBackend, C: CheckpointStrategy> GemmConvBackend for Au
         stride: usize,
         transposed: bool,
     ) -> FloatTensor<Self> {
-        record::<B, C>(transposed, (x, weight, bias), stride)
-    }
-
-    fn gemm_conv2d_input_grad(
-        dy: FloatTensor<Self>,
-        weight: FloatTensor<Self>,
-        stride: usize,
-        height: usize,
-        width: usize,
-    ) -> FloatTensor<Self> {
-        let out = B::gemm_conv2d_input_grad(
-            dy.into_primitive(),
-            weight.into_primitive(),
-            stride,
-            height,
-            width,
-        );
-        FloatTensor::<Self>::new(out)
-    }
-
-    fn gemm_conv2d_weight_grad(
-        x: FloatTensor<Self>,
-        dy: FloatTensor<Self>,
-        kernel: usize,
-        stride: usize,
-    ) -> FloatTensor<Self> {
-        let out =
-            B::gemm_conv2d_weight_grad(x.into_primitive(), dy.into_primitive(), kernel, stride);
-        FloatTensor::<Self>::new(out)
-    }
-
-    fn gemm_conv2d_transposed_grads(
-        dy: FloatTensor<Self>,
-        x: FloatTensor<Self>,
-        weight: FloatTensor<Self>,
-        stride: usize,
-    ) -> (FloatTensor<Self>, FloatTensor<Self>) {
-        let (dx, dw) = B::gemm_conv2d_transposed_grads(
-            dy.into_primitive(),
-            x.into_primitive(),
-            weight.into_primitive(),
-            stride,
-        );
-        (FloatTensor::<Self>::new(dx), FloatTensor::<Self>::new(dw))
-    }
-}
-
-/// `(x, weight, bias)` of a convolution under autodiff.
-type Inputs<B, C> = (
-    FloatTensor<Autodiff<B, C>>,
-    FloatTensor<Autodiff<B, C>>,
-    FloatTensor<Autodiff<B, C>>,
-);
-
-/// The inner backend's convolution (`transposed` or not) on the three inputs and, when any of them
-/// tracks gradients, its [`GemmConvBackward`] recorded with the checkpointed `x` and `weight`.
-fn record<B, C>(
-    transposed: bool,
-    (x, weight, bias): Inputs<B, C>,
-    stride: usize,
-) -> FloatTensor<Autodiff<B, C>>
-where
-    B: Backend + GemmConvBackend,
-    C: CheckpointStrategy,
-{
-    let forward = |x, weight, bias, stride| B::gemm_conv2d(x, weight, bias, stride, transposed);
-    let op = GemmConvBackward { transposed };
-    match op
-        .prepare::<C>([x.node(), weight.node(), bias.node()])
-        .compute_bound()
-        .stateful()
-    {
-        OpsKind::Tracked(mut prep) => {
-            let x_state = prep.checkpoint(&x);
-            let w_state = prep.checkpoint(&weight);
-            let out = forward(
+        let forward = |x, weight, bias| Flex::gemm_conv2d(x, weight, bias, stride, transposed);
+        let op = GemmConvBackward { transposed };
+        match op
+            .prepare::<C>([x.node(), weight.node(), bias.node()])
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(mut prep) => {
+                let x_state = prep.checkpoint(&x);
+                let w_state = prep.checkpoint(&weight);
+                let out = forward(
+                    x.into_primitive(),
+                    weight.into_primitive(),
+                    bias.into_primitive(),
+                );
+                prep.finish((x_state, w_state, stride), out)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(forward(
                 x.into_primitive(),
                 weight.into_primitive(),
                 bias.into_primitive(),
-                stride,
-            );
-            prep.finish((x_state, w_state, stride), out)
+            )),
         }
-        OpsKind::UnTracked(prep) => prep.finish(forward(
-            x.into_primitive(),
-            weight.into_primitive(),
-            bias.into_primitive(),
-            stride,
-        )),
     }
 }
 
 /// `sum_{n, h, w} grad` `[Co]` of a `[N, Co, H, W]` gradient, with the backend's own ops.
-fn bias_grad<B: Backend>(grad: FloatTensor<B>, batch: usize, co: usize) -> FloatTensor<B> {
+fn bias_grad(grad: FloatTensor<Flex>, batch: usize, co: usize) -> FloatTensor<Flex> {
     let dims = grad.shape().dims::<4>();
     let rest = batch * dims[2] * dims[3];
-    let swapped = B::float_swap_dims(grad, 0, 1);
-    let flat = B::float_reshape(swapped, [co, rest].into());
-    B::float_reshape(B::float_sum_dim(flat, 1), [co].into())
+    let swapped = Flex::float_swap_dims(grad, 0, 1);
+    let flat = Flex::float_reshape(swapped, [co, rest].into());
+    Flex::float_reshape(Flex::float_sum_dim(flat, 1), [co].into())
 }
 
 /// Whether `device` is burn's CPU backend (with or without autodiff), where the GEMM

@@ -266,7 +266,7 @@ fn backward_block(
 }
 
 /// The fused twin LayerNorm as a burn backend extension: implemented on burn's CPU backend (`Flex`)
-/// and, with its backward pass, under autodiff.
+/// and, with its backward pass ([`TwinNormBackward`], on `Flex` too), under autodiff.
 #[backend_extension(Flex, Autodiff)]
 pub trait TwinNormBackend: Backend {
     /// `act(LN(x) gamma + beta)`: `x [2, rows, d]`, `gamma`, `beta` `[2, 1, d]` -> `[2, rows, d]`;
@@ -277,16 +277,6 @@ pub trait TwinNormBackend: Backend {
         beta: FloatTensor<Self>,
         sigmoid: bool,
     ) -> FloatTensor<Self>;
-
-    /// Its gradients `(dx, dgamma, dbeta)` from `x`, `gamma`, the output `y` and `dy`. Not
-    /// differentiable.
-    fn twin_norm_act_backward(
-        x: FloatTensor<Self>,
-        gamma: FloatTensor<Self>,
-        y: FloatTensor<Self>,
-        dy: FloatTensor<Self>,
-        sigmoid: bool,
-    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
 }
 
 impl TwinNormBackend for Flex {
@@ -307,45 +297,52 @@ impl TwinNormBackend for Flex {
         );
         flex(y, shape)
     }
-
-    fn twin_norm_act_backward(
-        x: FloatTensor<Self>,
-        gamma: FloatTensor<Self>,
-        y: FloatTensor<Self>,
-        dy: FloatTensor<Self>,
-        sigmoid: bool,
-    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
-        let shape = x.shape().dims::<3>();
-        let d = shape[2];
-        let (x, gamma, y, dy) = (
-            contiguous(x),
-            contiguous(gamma),
-            contiguous(y),
-            contiguous(dy),
-        );
-        let (dx, dgamma, dbeta) = backward_values(
-            values(&x),
-            values(&gamma),
-            values(&y),
-            values(&dy),
-            d,
-            NormActivation::from_sigmoid(sigmoid),
-        );
-        (
-            flex(dx, shape),
-            flex(dgamma, [TWIN, 1, d]),
-            flex(dbeta, [TWIN, 1, d]),
-        )
-    }
 }
 
-/// The fused op's backward. State: the input `x`, `gamma` and the output `y` (inner-backend
-/// tensors, shared, not copied), and the activation.
+/// The gradients `(dx, dgamma, dbeta)` of [`TwinNormBackend::twin_norm_act`] from `x`, `gamma`,
+/// the output `y` and `dy`, on `Flex`.
+fn flex_twin_norm_backward(
+    x: FloatTensor<Flex>,
+    gamma: FloatTensor<Flex>,
+    y: FloatTensor<Flex>,
+    dy: FloatTensor<Flex>,
+    sigmoid: bool,
+) -> (FloatTensor<Flex>, FloatTensor<Flex>, FloatTensor<Flex>) {
+    let shape = x.shape().dims::<3>();
+    let d = shape[2];
+    let (x, gamma, y, dy) = (
+        contiguous(x),
+        contiguous(gamma),
+        contiguous(y),
+        contiguous(dy),
+    );
+    let (dx, dgamma, dbeta) = backward_values(
+        values(&x),
+        values(&gamma),
+        values(&y),
+        values(&dy),
+        d,
+        NormActivation::from_sigmoid(sigmoid),
+    );
+    (
+        flex(dx, shape),
+        flex(dgamma, [TWIN, 1, d]),
+        flex(dbeta, [TWIN, 1, d]),
+    )
+}
+
+/// The fused op's backward. State: the input `x`, `gamma` and the output `y` (`Flex` tensors,
+/// shared, not copied), and the activation.
 #[derive(Debug)]
 struct TwinNormBackward;
 
-impl<B: Backend + TwinNormBackend> Backward<B, 3> for TwinNormBackward {
-    type State = (FloatTensor<B>, FloatTensor<B>, FloatTensor<B>, bool);
+impl Backward<Flex, 3> for TwinNormBackward {
+    type State = (
+        FloatTensor<Flex>,
+        FloatTensor<Flex>,
+        FloatTensor<Flex>,
+        bool,
+    );
 
     fn backward(
         self,
@@ -354,22 +351,22 @@ impl<B: Backend + TwinNormBackend> Backward<B, 3> for TwinNormBackward {
         _checkpointer: &mut Checkpointer,
     ) {
         let [node_x, node_gamma, node_beta] = ops.parents;
-        let dy = grads.consume::<B>(&ops.node);
+        let dy = grads.consume::<Flex>(&ops.node);
         let (x, gamma, y, sigmoid) = ops.state;
-        let (dx, dgamma, dbeta) = B::twin_norm_act_backward(x, gamma, y, dy, sigmoid);
+        let (dx, dgamma, dbeta) = flex_twin_norm_backward(x, gamma, y, dy, sigmoid);
         if let Some(node) = node_x {
-            grads.register::<B>(node.id, dx);
+            grads.register::<Flex>(node.id, dx);
         }
         if let Some(node) = node_gamma {
-            grads.register::<B>(node.id, dgamma);
+            grads.register::<Flex>(node.id, dgamma);
         }
         if let Some(node) = node_beta {
-            grads.register::<B>(node.id, dbeta);
+            grads.register::<Flex>(node.id, dbeta);
         }
     }
 }
 
-impl<B: Backend + TwinNormBackend, C: CheckpointStrategy> TwinNormBackend for Autodiff<B, C> {
+impl<C: CheckpointStrategy> TwinNormBackend for Autodiff<Flex, C> {
     fn twin_norm_act(
         x: FloatTensor<Self>,
         gamma: FloatTensor<Self>,
@@ -383,37 +380,17 @@ impl<B: Backend + TwinNormBackend, C: CheckpointStrategy> TwinNormBackend for Au
         {
             OpsKind::Tracked(prep) => {
                 let (x, gamma) = (x.into_primitive(), gamma.into_primitive());
-                let y = B::twin_norm_act(x.clone(), gamma.clone(), beta.into_primitive(), sigmoid);
+                let y =
+                    Flex::twin_norm_act(x.clone(), gamma.clone(), beta.into_primitive(), sigmoid);
                 prep.finish((x, gamma, y.clone(), sigmoid), y)
             }
-            OpsKind::UnTracked(prep) => prep.finish(B::twin_norm_act(
+            OpsKind::UnTracked(prep) => prep.finish(Flex::twin_norm_act(
                 x.into_primitive(),
                 gamma.into_primitive(),
                 beta.into_primitive(),
                 sigmoid,
             )),
         }
-    }
-
-    fn twin_norm_act_backward(
-        x: FloatTensor<Self>,
-        gamma: FloatTensor<Self>,
-        y: FloatTensor<Self>,
-        dy: FloatTensor<Self>,
-        sigmoid: bool,
-    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
-        let (dx, dgamma, dbeta) = B::twin_norm_act_backward(
-            x.into_primitive(),
-            gamma.into_primitive(),
-            y.into_primitive(),
-            dy.into_primitive(),
-            sigmoid,
-        );
-        (
-            FloatTensor::<Self>::new(dx),
-            FloatTensor::<Self>::new(dgamma),
-            FloatTensor::<Self>::new(dbeta),
-        )
     }
 }
 
