@@ -14,6 +14,7 @@
 #   ALGO=lodac-neutral UPDATES="40000" scripts/walker-budget.sh
 #   WM_STEPS=10000 scripts/walker-budget.sh                   # the world model's budget instead
 #   DATASET=expert WM_STEPS=10000 SETS="lodac.bc_alpha=2.5" NAME=lodac-bc-2.5 scripts/walker-budget.sh
+#   WM_STEPS=5000 WM_BATCH=64 scripts/walker-budget.sh        # a model of 64 x 16 frames per update
 #
 # SETS: extra `--set` values for the agent (space-separated key=value), and NAME the run's name in
 # place of ALGO (so that runs with other settings do not share a folder). With WM_STEPS the pipeline's
@@ -25,6 +26,11 @@
 # ALGO is trained afresh on the copy, into runs/walker-budget/<algo>-<dataset>-seed<N>-wm<steps>, to each
 # length of UPDATES (default: the pipeline's agent length), with the same evaluations.
 #
+# With WM_BATCH as well, the model is trained from scratch to WM_STEPS updates of WM_BATCH sequences
+# (`world_model.batch`; the preset's is 16), into runs/walker-budget/world-model-<dataset>-seed<N>-
+# <steps>-b<batch>, and the agent into runs/walker-budget/<algo>-<dataset>-seed<N>-wm<steps>-b<batch>:
+# the frames a model sees grow with its batch instead of its updates.
+#
 # A summary table (updates, stochastic and deterministic mean / CVaR_0.7) is printed at the end.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -34,6 +40,7 @@ ALGO=${ALGO:-lodac}
 DATASET=${DATASET:-medium}
 SEED=${SEED:-0}
 WM_STEPS=${WM_STEPS:-}
+WM_BATCH=${WM_BATCH:-}
 SETS=${SETS:-}
 NAME=${NAME:-$ALGO}
 record=runs/walker-logs/$DATASET-seed$SEED.json
@@ -66,20 +73,29 @@ copy_once() {
 }
 if [[ -n "$WM_STEPS" ]]; then
   UPDATES=${UPDATES:-$((base_iterations * steps_per_iteration))}
-  extended_wm=runs/walker-budget/world-model-$DATASET-seed$SEED-$WM_STEPS
-  copy_once "$wm" "$extended_wm"
-  # The pipeline's stage record describes the shorter model (and its probes, if any, are made again).
-  [[ -f "$extended_wm/done.json" ]] && rm -rf "$extended_wm/probe" "$extended_wm/done.json"
+  wm_sets=(--set world_model.steps="$WM_STEPS")
+  if [[ -n "$WM_BATCH" ]]; then
+    suffix=-b$WM_BATCH
+    extended_wm=runs/walker-budget/world-model-$DATASET-seed$SEED-$WM_STEPS$suffix
+    wm_sets+=(--set world_model.batch="$WM_BATCH")
+  else
+    suffix=
+    extended_wm=runs/walker-budget/world-model-$DATASET-seed$SEED-$WM_STEPS
+    copy_once "$wm" "$extended_wm"
+    # The pipeline's stage record describes the shorter model (and its probes, if any, are made again).
+    [[ -f "$extended_wm/done.json" ]] && rm -rf "$extended_wm/probe" "$extended_wm/done.json"
+  fi
+  if [[ -f "$extended_wm/config.toml" ]]; then wm_resume=(--resume); else wm_resume=(); fi
   "$LODAC" world-model train --dataset "$(cat "$wm/dataset.txt")" --preset cpu --set run.seed="$SEED" \
-    --set env.task=walker_walk --set world_model.steps="$WM_STEPS" --run-dir "$extended_wm" --resume \
-    2>&1 | tee -a "runs/walker-logs/budget-world-model-$DATASET-seed$SEED.log"
+    --set env.task=walker_walk "${wm_sets[@]}" --run-dir "$extended_wm" "${wm_resume[@]}" \
+    2>&1 | tee -a "runs/walker-logs/budget-world-model-$DATASET-seed$SEED-$WM_STEPS$suffix.log"
   # The probes of docs/walker.md on the longer model, beside the shorter model's.
   for probe in actions position bc; do
     [[ -f "$extended_wm/probe/$probe.json" ]] || "$LODAC" probe "$probe" --world-model "$extended_wm" \
-      2>&1 | tee -a "runs/walker-logs/budget-world-model-$DATASET-seed$SEED.log"
+      2>&1 | tee -a "runs/walker-logs/budget-world-model-$DATASET-seed$SEED-$WM_STEPS$suffix.log"
   done
   wm=$extended_wm
-  run=runs/walker-budget/$NAME-$DATASET-seed$SEED-wm$WM_STEPS
+  run=runs/walker-budget/$NAME-$DATASET-seed$SEED-wm$WM_STEPS$suffix
 else
   UPDATES=${UPDATES:-"40000 60000"}
   run=runs/walker-budget/$NAME-$DATASET-seed$SEED
