@@ -519,7 +519,7 @@ fn flex_conv_transposed_grads(
 }
 
 /// GEMM convolutions as a burn backend extension: implemented on burn's CPU backend (`Flex`) and,
-/// with their backward pass ([`GemmConvBackward`], on `Flex` too), under autodiff.
+/// with their backward pass (on `Flex` too), under autodiff.
 #[backend_extension(Flex, Autodiff)]
 pub trait GemmConvBackend: Backend {
     /// Convolution, `x [N, C, H, W]`, `weight [Co, C, k, k]`, `bias [Co]` -> `[N, Co, Ho, Wo]`; or,

@@ -266,7 +266,7 @@ fn backward_block(
 }
 
 /// The fused twin LayerNorm as a burn backend extension: implemented on burn's CPU backend (`Flex`)
-/// and, with its backward pass ([`TwinNormBackward`], on `Flex` too), under autodiff.
+/// and, with its backward pass (on `Flex` too), under autodiff.
 #[backend_extension(Flex, Autodiff)]
 pub trait TwinNormBackend: Backend {
     /// `act(LN(x) gamma + beta)`: `x [2, rows, d]`, `gamma`, `beta` `[2, 1, d]` -> `[2, rows, d]`;
