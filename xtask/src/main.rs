@@ -9,9 +9,9 @@
 //!   as root), for the test that runs `lodac experiment submit --slurm` on a one-node cluster (tests/it/slurm.rs);
 //! - `bench`: every training step beside its PyTorch peer (`lodac bench`, `bench/peer/steps.py`), the
 //!   table of torch ms / lodac ms (`cargo xtask bench --help`);
-//! - `lint`: `cargo fmt --check` and `cargo clippy --workspace --all-targets --features mujoco -D warnings`
-//!   (run before pushing; CI checks formatting only, as clippy's separate build of every crate doubled
-//!   CI's compile time);
+//! - `lint`: `cargo fmt --check`, `cargo clippy --workspace --all-targets --features mujoco -D warnings`
+//!   and `cargo doc --no-deps --workspace` with rustdoc warnings as errors (run before pushing; CI checks
+//!   formatting only, as clippy's separate build of every crate doubled CI's compile time);
 //! - `ci`: run exactly what CI runs (`.ci/run`: setup, fmt check, the README's test command).
 
 use std::path::{Path, PathBuf};
@@ -49,6 +49,11 @@ fn main() -> anyhow::Result<()> {
                     "-D",
                     "warnings",
                 ])
+                .current_dir(&root))?;
+            // Broken and private intra-doc links, which clippy does not see.
+            run(Command::new("cargo")
+                .args(["doc", "--no-deps", "--workspace", "--features", "mujoco"])
+                .env("RUSTDOCFLAGS", "-D warnings")
                 .current_dir(&root))
         }
         "ci" => run(Command::new("bash")
@@ -56,7 +61,7 @@ fn main() -> anyhow::Result<()> {
             .current_dir(&root)),
         _ => {
             eprintln!(
-                "usage: cargo xtask <task>\n\ntasks:\n  setup         create .venv with python/requirements.txt (needed by the tests), then setup-mujoco, and setup-slurm as root\n  setup-mujoco  put the pinned MuJoCo 3.17.0 library into third_party/mujoco/lib (for --features mujoco)\n  setup-slurm   install Slurm and munge from Debian's packages (root; for tests/it/slurm.rs)\n  parity        compare walker_walk with dm_control (creates .venv-parity; extra arguments go to the script)\n  bench         every training step beside its PyTorch peer, torch ms / lodac ms (--help for options)\n  lint          cargo fmt --check and cargo clippy -D warnings (before pushing)\n  ci            run .ci/run: setup, cargo fmt --check, the test suite"
+                "usage: cargo xtask <task>\n\ntasks:\n  setup         create .venv with python/requirements.txt (needed by the tests), then setup-mujoco, and setup-slurm as root\n  setup-mujoco  put the pinned MuJoCo 3.17.0 library into third_party/mujoco/lib (for --features mujoco)\n  setup-slurm   install Slurm and munge from Debian's packages (root; for tests/it/slurm.rs)\n  parity        compare walker_walk with dm_control (creates .venv-parity; extra arguments go to the script)\n  bench         every training step beside its PyTorch peer, torch ms / lodac ms (--help for options)\n  lint          cargo fmt --check, cargo clippy -D warnings and cargo doc -D warnings (before pushing)\n  ci            run .ci/run: setup, cargo fmt --check, the test suite"
             );
             if task.is_empty() || task == "help" || task == "--help" {
                 Ok(())
