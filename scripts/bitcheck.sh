@@ -7,7 +7,8 @@
 # and expert / medium / expert_replay from one small SAC run): the episode files must be byte-identical
 # and the manifests equal. With BITCHECK_WALKER=1 (a `--features mujoco` build), both binaries also run
 # a whole walker_walk `debug` pipeline with the five agents: every metrics.jsonl value, returns.csv and
-# evaluation report must agree.
+# evaluation report must agree. With BITCHECK_QUICKSTART=1, both binaries also run `lodac quickstart`
+# (about 8 minutes each on 2 cores, side by side): the same files and its printed results table.
 #
 #   scripts/bitcheck.sh OLD_BINARY NEW_BINARY [WORK_DIR]
 set -e
@@ -45,6 +46,13 @@ if [[ ${BITCHECK_WALKER:-0} == 1 ]]; then
       --set run.runs_dir=$T/walker-$b -q > $T/walker-$b.txt
   done
 fi
+if [[ ${BITCHECK_QUICKSTART:-0} == 1 ]]; then
+  # The quickstart itself (point_mass_risky, `quick` preset, five agents, 100-episode evaluations),
+  # the two binaries side by side.
+  "$OLD" quickstart --set run.runs_dir=$T/quickstart-old -q > $T/quickstart-old.txt &
+  "$NEW" quickstart --set run.runs_dir=$T/quickstart-new -q > $T/quickstart-new.txt &
+  wait
+fi
 python3 - "$T" <<'PY'
 import json, sys
 T = sys.argv[1]
@@ -80,9 +88,7 @@ for k in ["random", "scripted", "mixed", "expert", "medium", "expert_replay"]:
     same = files(a) == files(b) and json.load(open(f"{a}/manifest.json")) == json.load(open(f"{b}/manifest.json"))
     print(f"dataset {k}: {len(files(a))} episode files, {'byte-identical, same manifest' if same else 'DIFFERENT'}")
     differ += not same
-walker_old = f"{T}/walker-old/pipeline"
-if os.path.isdir(walker_old):
-    def tree(root):
+def tree(root):
         out = {}
         for dirpath, _, names in os.walk(root):
             for n in names:
@@ -94,9 +100,18 @@ if os.path.isdir(walker_old):
                 elif n == "report.json" and "/eval" in rel:
                     out[rel] = json.load(open(p))["results"]
         return out
-    a, b = tree(walker_old), tree(f"{T}/walker-new/pipeline")
-    same = a == b and len(a) > 0
-    print(f"walker debug pipeline: {len(a)} files compared, {'bit-identical' if same else 'DIFFERENT'}")
+def results_table(path):
+    # The printed results: the lines from "results" on (the stage times above them are timings).
+    lines = open(path).read().splitlines()
+    start = next((i for i, l in enumerate(lines) if l.startswith("results")), len(lines))
+    return lines[start:]
+for name, label in [("walker", "walker debug pipeline"), ("quickstart", "quickstart")]:
+    if not os.path.isdir(f"{T}/{name}-old/pipeline"):
+        continue
+    a, b = tree(f"{T}/{name}-old/pipeline"), tree(f"{T}/{name}-new/pipeline")
+    ta, tb = results_table(f"{T}/{name}-old.txt"), results_table(f"{T}/{name}-new.txt")
+    same = a == b and len(a) > 0 and ta == tb and len(ta) > 0
+    print(f"{label}: {len(a)} files and the {len(ta)}-line results table compared, {'bit-identical' if same else 'DIFFERENT'}")
     differ += not same
 sys.exit(1 if differ else 0)
 PY
