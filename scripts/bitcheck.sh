@@ -100,16 +100,18 @@ def tree(root):
                 elif n == "report.json" and "/eval" in rel:
                     out[rel] = json.load(open(p))["results"]
         return out
-def results_table(path):
-    # The printed results: the lines from "results" on (the stage times above them are timings).
-    lines = open(path).read().splitlines()
+def results_table(path, runs_dir):
+    # The printed results: the lines from "results" on (the stage times above them are timings),
+    # with the binary's own runs folder in the paths named and the total wall time left out.
+    lines = open(path).read().replace(runs_dir, "RUNS").splitlines()
     start = next((i for i, l in enumerate(lines) if l.startswith("results")), len(lines))
-    return lines[start:]
+    return [l for l in lines[start:] if " finished in " not in l]
 for name, label in [("walker", "walker debug pipeline"), ("quickstart", "quickstart")]:
     if not os.path.isdir(f"{T}/{name}-old/pipeline"):
         continue
     a, b = tree(f"{T}/{name}-old/pipeline"), tree(f"{T}/{name}-new/pipeline")
-    ta, tb = results_table(f"{T}/{name}-old.txt"), results_table(f"{T}/{name}-new.txt")
+    ta = results_table(f"{T}/{name}-old.txt", f"{T}/{name}-old")
+    tb = results_table(f"{T}/{name}-new.txt", f"{T}/{name}-new")
     same = a == b and len(a) > 0 and ta == tb and len(ta) > 0
     print(f"{label}: {len(a)} files and the {len(ta)}-line results table compared, {'bit-identical' if same else 'DIFFERENT'}")
     differ += not same
