@@ -89,17 +89,17 @@ for k in ["random", "scripted", "mixed", "expert", "medium", "expert_replay"]:
     print(f"dataset {k}: {len(files(a))} episode files, {'byte-identical, same manifest' if same else 'DIFFERENT'}")
     differ += not same
 def tree(root):
-        out = {}
-        for dirpath, _, names in os.walk(root):
-            for n in names:
-                p = os.path.join(dirpath, n); rel = os.path.relpath(p, root)
-                if n == "metrics.jsonl":
-                    out[rel] = load(p)
-                elif n == "returns.csv":
-                    out[rel] = open(p).read()
-                elif n == "report.json" and "/eval" in rel:
-                    out[rel] = json.load(open(p))["results"]
-        return out
+    out = {}
+    for dirpath, _, names in os.walk(root):
+        for n in names:
+            p = os.path.join(dirpath, n); rel = os.path.relpath(p, root)
+            if n == "metrics.jsonl":
+                out[rel] = load(p)
+            elif n == "returns.csv":
+                out[rel] = open(p).read()
+            elif n == "report.json" and "/eval" in rel:
+                out[rel] = json.load(open(p))["results"]
+    return out
 def results_table(path, runs_dir):
     # The printed results: the lines from "results" on (the stage times above them are timings),
     # with the binary's own runs folder in the paths named and the total wall time left out.
