@@ -43,6 +43,7 @@ WM_STEPS=${WM_STEPS:-}
 WM_BATCH=${WM_BATCH:-}
 SETS=${SETS:-}
 NAME=${NAME:-$ALGO}
+[[ -z "$WM_BATCH" || -n "$WM_STEPS" ]] || { echo "walker-budget.sh: WM_BATCH needs WM_STEPS (the new model's updates)" >&2; exit 1; }
 record=runs/walker-logs/$DATASET-seed$SEED.json
 [[ -f "$record" ]] || { echo "walker-budget.sh: no $record (run scripts/walker.sh for $DATASET first)" >&2; exit 1; }
 stage_dir() {
