@@ -15,6 +15,7 @@
 #   WM_STEPS=10000 scripts/walker-budget.sh                   # the world model's budget instead
 #   DATASET=expert WM_STEPS=10000 SETS="lodac.bc_alpha=2.5" NAME=lodac-bc-2.5 scripts/walker-budget.sh
 #   WM_STEPS=5000 WM_BATCH=64 scripts/walker-budget.sh        # a model of 64 x 16 frames per update
+#   WM_STEPS=5000 WM_BATCH=64 WM_SEQ=32 scripts/walker-budget.sh   # 64 sequences of 32 frames
 #
 # SETS: extra `--set` values for the agent (space-separated key=value), and NAME the run's name in
 # place of ALGO (so that runs with other settings do not share a folder). With WM_STEPS the pipeline's
@@ -29,7 +30,8 @@
 # With WM_BATCH as well, the model is trained from scratch to WM_STEPS updates of WM_BATCH sequences
 # (`world_model.batch`; the preset's is 16), into runs/walker-budget/world-model-<dataset>-seed<N>-
 # <steps>-b<batch>, and the agent into runs/walker-budget/<algo>-<dataset>-seed<N>-wm<steps>-b<batch>:
-# the frames a model sees grow with its batch instead of its updates.
+# the frames a model sees grow with its batch instead of its updates. WM_SEQ likewise sets the length of
+# those sequences (`world_model.seq_len`; the preset's is 16), adding -l<seq> to both names.
 #
 # A summary table (updates, stochastic and deterministic mean / CVaR_0.7) is printed at the end.
 set -euo pipefail
@@ -41,9 +43,10 @@ DATASET=${DATASET:-medium}
 SEED=${SEED:-0}
 WM_STEPS=${WM_STEPS:-}
 WM_BATCH=${WM_BATCH:-}
+WM_SEQ=${WM_SEQ:-}
 SETS=${SETS:-}
 NAME=${NAME:-$ALGO}
-[[ -z "$WM_BATCH" || -n "$WM_STEPS" ]] || { echo "walker-budget.sh: WM_BATCH needs WM_STEPS (the new model's updates)" >&2; exit 1; }
+[[ -z "$WM_BATCH$WM_SEQ" || -n "$WM_STEPS" ]] || { echo "walker-budget.sh: WM_BATCH and WM_SEQ need WM_STEPS (the new model's updates)" >&2; exit 1; }
 record=runs/walker-logs/$DATASET-seed$SEED.json
 [[ -f "$record" ]] || { echo "walker-budget.sh: no $record (run scripts/walker.sh for $DATASET first)" >&2; exit 1; }
 stage_dir() {
@@ -75,10 +78,12 @@ copy_once() {
 if [[ -n "$WM_STEPS" ]]; then
   UPDATES=${UPDATES:-$((base_iterations * steps_per_iteration))}
   wm_sets=(--set world_model.steps="$WM_STEPS")
-  if [[ -n "$WM_BATCH" ]]; then
-    suffix=-b$WM_BATCH
+  if [[ -n "$WM_BATCH$WM_SEQ" ]]; then
+    # A model of another shape is trained from scratch, under a name that carries its shape.
+    suffix=
+    if [[ -n "$WM_BATCH" ]]; then suffix+=-b$WM_BATCH; wm_sets+=(--set world_model.batch="$WM_BATCH"); fi
+    if [[ -n "$WM_SEQ" ]]; then suffix+=-l$WM_SEQ; wm_sets+=(--set world_model.seq_len="$WM_SEQ"); fi
     extended_wm=runs/walker-budget/world-model-$DATASET-seed$SEED-$WM_STEPS$suffix
-    wm_sets+=(--set world_model.batch="$WM_BATCH")
   else
     suffix=
     extended_wm=runs/walker-budget/world-model-$DATASET-seed$SEED-$WM_STEPS
