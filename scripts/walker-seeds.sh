@@ -11,12 +11,19 @@
 #   DATASET=expert_replay SEEDS="1 2 3" scripts/walker-seeds.sh
 #   ALGOS="lompo combo" scripts/walker-seeds.sh
 #   NAME=cql-fixed-5 SETS="lodac.cql_lagrange=false lodac.cql_weight=5.0" SEEDS="1 2 3" scripts/walker-seeds.sh
+#   BUDGET_MODEL=5000-b64 SEEDS="1" scripts/walker-seeds.sh     # on a model of scripts/walker-budget.sh
 #
 # With NAME and SETS, every run takes the `--set` values of SETS on top of the `cpu` preset, and seed 0
 # is scripts/walker-ablations.sh's run of that name (runs/walker-logs/<dataset>-seed0-<algo>-<NAME>.json),
 # so the same settings go with every seed.
 #
-# Runs go to runs/walker-seeds/<algo>[-<NAME>]-<dataset>-seed<N>, logs to runs/walker-logs/seeds-*.log.
+# With BUDGET_MODEL, the agents train on scripts/walker-budget.sh's model runs/walker-budget/world-model-
+# <dataset>-seed<EVAL_SEED>-<BUDGET_MODEL> (e.g. 5000-b64) instead of the pipeline's, and seed 0 is
+# walker-budget.sh's agent on it (runs/walker-budget/<algo>[-<NAME>]-<dataset>-seed0-wm<BUDGET_MODEL>, its
+# evaluation at the preset's length).
+#
+# Runs go to runs/walker-seeds/<algo>[-<NAME>][-wm<BUDGET_MODEL>]-<dataset>-seed<N>, logs to
+# runs/walker-logs/seeds-*.log.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -27,6 +34,7 @@ SEEDS=${SEEDS:-"1 2"}
 EVAL_SEED=${EVAL_SEED:-0}
 NAME=${NAME:-}
 SETS=${SETS:-}
+BUDGET_MODEL=${BUDGET_MODEL:-}
 [[ -n "$NAME" && -z "$SETS" ]] && { echo "walker-seeds.sh: NAME=$NAME without SETS (name the settings it stands for)" >&2; exit 1; }
 [[ -z "$NAME" && -n "$SETS" ]] && { echo "walker-seeds.sh: SETS without NAME (runs with other settings need their own name)" >&2; exit 1; }
 sets=()
@@ -36,13 +44,24 @@ record=runs/walker-logs/$DATASET-seed$EVAL_SEED.json
 stage_dir() {
   python3 -c 'import json,sys; print(next((s["dir"] for s in json.load(open(sys.argv[1]))["stages"] if s["stage"] == sys.argv[2]), ""))' "$record" "$1"
 }
-wm=$(stage_dir world_model)
-[[ -f "$wm/done.json" ]] || { echo "walker-seeds.sh: $record names no finished world model" >&2; exit 1; }
+if [[ -n "$BUDGET_MODEL" ]]; then
+  wm=runs/walker-budget/world-model-$DATASET-seed$EVAL_SEED-$BUDGET_MODEL
+  [[ -f "$wm/probe/bc.json" ]] || { echo "walker-seeds.sh: no finished world model $wm (scripts/walker-budget.sh trains it and then probes it)" >&2; exit 1; }
+  # The preset's agent length: seed 0's evaluation of that length is the one the other seeds pair with.
+  agent_config=$(mktemp)
+  "$LODAC" config show --preset cpu --set env.task=walker_walk > "$agent_config"
+  agent_length=$(python3 -c 'import sys,tomllib; a=tomllib.load(open(sys.argv[1], "rb"))["agent"]; print(a["iterations"] * a["actor_critic_steps"])' "$agent_config")
+  rm -f "$agent_config"
+else
+  wm=$(stage_dir world_model)
+  [[ -f "$wm/done.json" ]] || { echo "walker-seeds.sh: $record names no finished world model" >&2; exit 1; }
+  agent_length=
+fi
 
 # One run: train (or continue) ALGO with agent seed SEED, then its 100-episode evaluation.
 train_and_evaluate() {
   local algo=$1 seed=$2
-  local tag=$algo${NAME:+-$NAME}
+  local tag=$algo${NAME:+-$NAME}${BUDGET_MODEL:+-wm$BUDGET_MODEL}
   local run=runs/walker-seeds/$tag-$DATASET-seed$seed
   local log=runs/walker-logs/seeds-$tag-$DATASET-seed$seed.log
   [[ -f "$run/eval/report.json" ]] && return
@@ -70,29 +89,38 @@ for ((i = 0; i < ${#jobs[@]}; i += 2)); do
   for pid in "${pids[@]}"; do wait "$pid"; done
 done
 
-python3 - "$record" "$DATASET" "$ALGOS" "$SEEDS" "$NAME" <<'PY'
+python3 - "$record" "$DATASET" "$ALGOS" "$SEEDS" "$NAME" "$BUDGET_MODEL" "$agent_length" <<'PY'
 import json, os, statistics, sys
 record, dataset, algos, seeds, name = sys.argv[1], sys.argv[2], sys.argv[3].split(), sys.argv[4].split(), sys.argv[5]
+budget_model, agent_length = sys.argv[6], sys.argv[7]
 def stage_dirs(path):
     if not os.path.isfile(path):
         return {}
     return {s["stage"]: s["dir"] for s in json.load(open(path))["stages"]}
 stages = stage_dirs(record)
-def summary(run):
-    path = f"{run}/eval/report.json"
+def summary(run, eval_dir="eval"):
+    path = f"{run}/{eval_dir}/report.json"
     if not os.path.isfile(path):
         return None
     return {x["reward"]: x["summary"] for x in json.load(open(path))["results"]}
-where = f"scripts/walker-ablations.sh's {name}" if name else "the pipeline's"
+if budget_model:
+    where = f"scripts/walker-budget.sh's (model {budget_model})"
+else:
+    where = f"scripts/walker-ablations.sh's {name}" if name else "the pipeline's"
 print(f"{dataset}: 100-episode evaluations (the same episodes) by agent seed; seed 0 is {where} run")
 print(f"{'algo':<26} {'seed':>4}  {'stochastic mean':>15}  {'CVaR_0.7':>8}  {'deterministic mean':>18}  {'CVaR_0.7':>8}")
 for algo in algos:
-    tag = f"{algo}-{name}" if name else algo
-    own = stage_dirs(record.replace(".json", f"-{tag}.json")) if name else stages
-    runs = [("0", own.get(f"agent:{algo}", ""))] + [(s, f"runs/walker-seeds/{tag}-{dataset}-seed{s}") for s in seeds]
+    base = f"{algo}-{name}" if name else algo
+    tag = f"{base}-wm{budget_model}" if budget_model else base
+    if budget_model:
+        zero = (f"runs/walker-budget/{base}-{dataset}-seed0-wm{budget_model}", f"eval-{agent_length}")
+    else:
+        own = stage_dirs(record.replace(".json", f"-{tag}.json")) if name else stages
+        zero = (own.get(f"agent:{algo}", ""), "eval")
+    runs = [("0", zero)] + [(s, (f"runs/walker-seeds/{tag}-{dataset}-seed{s}", "eval")) for s in seeds]
     got = []
-    for seed, run in runs:
-        r = summary(run) if run else None
+    for seed, (run, eval_dir) in runs:
+        r = summary(run, eval_dir) if run else None
         if r is None:
             print(f"{tag:<26} {seed:>4}  {'not evaluated':>15}")
             continue
