@@ -14,8 +14,8 @@
 #   ALGO=lodac-neutral UPDATES="40000" scripts/walker-budget.sh
 #   WM_STEPS=10000 scripts/walker-budget.sh                   # the world model's budget instead
 #   DATASET=expert WM_STEPS=10000 SETS="lodac.bc_alpha=2.5" NAME=lodac-bc-2.5 scripts/walker-budget.sh
-#   WM_STEPS=5000 WM_BATCH=64 scripts/walker-budget.sh        # a model of 64 x 16 frames per update
-#   WM_STEPS=5000 WM_BATCH=64 WM_SEQ=32 scripts/walker-budget.sh   # 64 sequences of 32 frames
+#   WM_STEPS=5000 WM_BATCH=16 scripts/walker-budget.sh        # a model of 16 x 16 frames per update
+#   WM_STEPS=5000 WM_SEQ=32 scripts/walker-budget.sh          # 64 sequences of 32 frames
 #
 # SETS: extra `--set` values for the agent (space-separated key=value), and NAME the run's name in
 # place of ALGO (so that runs with other settings do not share a folder). With WM_STEPS the pipeline's
@@ -28,9 +28,9 @@
 # length of UPDATES (default: the pipeline's agent length), with the same evaluations.
 #
 # With WM_BATCH as well, the model is trained from scratch to WM_STEPS updates of WM_BATCH sequences
-# (`world_model.batch`; the preset's is 16), into runs/walker-budget/world-model-<dataset>-seed<N>-
-# <steps>-b<batch>, and the agent into runs/walker-budget/<algo>-<dataset>-seed<N>-wm<steps>-b<batch>:
-# the frames a model sees grow with its batch instead of its updates. WM_SEQ likewise sets the length of
+# (`world_model.batch`; the preset's is 64 since session 28, 16 before), into runs/walker-budget/
+# world-model-<dataset>-seed<N>-<steps>-b<batch>, and the agent into runs/walker-budget/<algo>-<dataset>-
+# seed<N>-wm<steps>-b<batch>: the frames a model sees grow with its batch instead of its updates. WM_SEQ likewise sets the length of
 # those sequences (`world_model.seq_len`; the preset's is 16), adding -l<seq> to both names.
 #
 # A summary table (updates, stochastic and deterministic mean / CVaR_0.7) is printed at the end.

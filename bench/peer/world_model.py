@@ -68,7 +68,7 @@ def make_step(spec):
 # (stoch, deter, hidden, heads, depth, batch, seq_len) of WorldModelConfig::{debug, cpu, paper}
 BENCH_PRESETS = {
     "debug": (8, 16, 16, 2, 4, 4, 8),
-    "cpu": (32, 128, 128, 7, 16, 16, 16),
+    "cpu": (32, 128, 128, 7, 16, 64, 16),
     "paper": (64, 256, 256, 7, 32, 64, 50),
 }
 

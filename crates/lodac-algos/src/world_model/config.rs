@@ -25,7 +25,7 @@ pub enum RewardStd {
 /// | stoch / deter / hidden | 8 / 16 / 16 | 32 / 128 / 128 | 64 / 256 / 256 |
 /// | heads K | 2 | 7 | 7 |
 /// | depth d | 4 | 16 | 32 |
-/// | batch x seq_len | 4 x 8 | 16 x 16 | 64 x 50 |
+/// | batch x seq_len | 4 x 8 | 64 x 16 | 64 x 50 |
 /// | steps | 40 | 5 000 | 25 000 |
 /// | image_every / checkpoint_every | 20 / 20 | 1 000 / 1 000 | 1 000 / 5 000 |
 ///
@@ -34,7 +34,11 @@ pub enum RewardStd {
 /// `benches/world_model.rs`): the step is dominated by the convolutions (linear in `B x T` frames; the
 /// unrolled GRU is under 2% of it). At d 16, 16 x 32 frames it took 2.66 s (PyTorch 1.1-1.2 s), far over
 /// budget for 10k steps; 16 x 16 halves the frames: 1.28 s per step
-/// (PyTorch 0.65 s on the same shapes), so 5 000 steps finish in about 1.8 h.
+/// (PyTorch 0.65 s on the same shapes), so 5 000 steps finish in about 1.8 h. The batch went from 16
+/// to 64 sequences in session 28, once the step had become about 9x faster (137 ms at 16 x 16 on a
+/// Zen 5): on walker medium data four times the frames per update raised what the features allow (the
+/// latent behaviour-cloning bar) and every agent trained on them, where four times the updates had not
+/// (docs/walker.md; the measured values are in `configs/presets/cpu.toml`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct WorldModelConfig {
@@ -162,7 +166,7 @@ impl WorldModelConfig {
             hidden: 128,
             heads: 7,
             depth: 16,
-            batch: 16,
+            batch: 64,
             seq_len: 16,
             steps: 5_000,
             image_every: 1_000,
