@@ -37,8 +37,8 @@ pub enum RewardStd {
 /// (PyTorch 0.65 s on the same shapes), so 5 000 steps finish in about 1.8 h. The batch went from 16
 /// to 64 sequences in session 28, once the step had become about 9x faster (137 ms at 16 x 16 on a
 /// Zen 5): on walker medium data four times the frames per update raised what the features allow (the
-/// latent behaviour-cloning bar) and every agent trained on them, where four times the updates had not
-/// (docs/walker.md; the measured values are in `configs/presets/cpu.toml`).
+/// latent behaviour-cloning bar) and four of the five agents trained on them, where four times the
+/// updates had not (docs/walker.md; the measured values are in `configs/presets/cpu.toml`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct WorldModelConfig {
