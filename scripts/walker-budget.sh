@@ -91,10 +91,14 @@ if [[ -n "$WM_STEPS" ]]; then
     # The pipeline's stage record describes the shorter model (and its probes, if any, are made again).
     [[ -f "$extended_wm/done.json" ]] && rm -rf "$extended_wm/probe" "$extended_wm/done.json"
   fi
-  if [[ -f "$extended_wm/config.toml" ]]; then wm_resume=(--resume); else wm_resume=(); fi
-  "$LODAC" world-model train --dataset "$(cat "$wm/dataset.txt")" --preset cpu --set run.seed="$SEED" \
-    --set env.task=walker_walk "${wm_sets[@]}" --run-dir "$extended_wm" "${wm_resume[@]}" \
-    2>&1 | tee -a "runs/walker-logs/budget-world-model-$DATASET-seed$SEED-$WM_STEPS$suffix.log"
+  # The probes run after the last update, so a model with its latent-BC probe is finished and is not
+  # opened again: several agents can then train on it at once (a `--resume` would take its lock).
+  if [[ ! -f "$extended_wm/probe/bc.json" ]]; then
+    if [[ -f "$extended_wm/config.toml" ]]; then wm_resume=(--resume); else wm_resume=(); fi
+    "$LODAC" world-model train --dataset "$(cat "$wm/dataset.txt")" --preset cpu --set run.seed="$SEED" \
+      --set env.task=walker_walk "${wm_sets[@]}" --run-dir "$extended_wm" "${wm_resume[@]}" \
+      2>&1 | tee -a "runs/walker-logs/budget-world-model-$DATASET-seed$SEED-$WM_STEPS$suffix.log"
+  fi
   # The probes of docs/walker.md on the longer model, beside the shorter model's.
   for probe in actions position bc; do
     [[ -f "$extended_wm/probe/$probe.json" ]] || "$LODAC" probe "$probe" --world-model "$extended_wm" \
