@@ -30,8 +30,9 @@
 # With WM_BATCH as well, the model is trained from scratch to WM_STEPS updates of WM_BATCH sequences
 # (`world_model.batch`; the preset's is 64 since session 28, 16 before), into runs/walker-budget/
 # world-model-<dataset>-seed<N>-<steps>-b<batch>, and the agent into runs/walker-budget/<algo>-<dataset>-
-# seed<N>-wm<steps>-b<batch>: the frames a model sees grow with its batch instead of its updates. WM_SEQ likewise sets the length of
-# those sequences (`world_model.seq_len`; the preset's is 16), adding -l<seq> to both names.
+# seed<N>-wm<steps>-b<batch>: the frames a model sees grow with its batch instead of its updates.
+# WM_SEQ likewise sets the length of those sequences (`world_model.seq_len`; the preset's is 16),
+# adding -l<seq> to both names.
 #
 # A summary table (updates, stochastic and deterministic mean / CVaR_0.7) is printed at the end.
 set -euo pipefail

@@ -48,10 +48,8 @@ if [[ -n "$BUDGET_MODEL" ]]; then
   wm=runs/walker-budget/world-model-$DATASET-seed$EVAL_SEED-$BUDGET_MODEL
   [[ -f "$wm/probe/bc.json" ]] || { echo "walker-seeds.sh: no finished world model $wm (scripts/walker-budget.sh trains it and then probes it)" >&2; exit 1; }
   # The preset's agent length: seed 0's evaluation of that length is the one the other seeds pair with.
-  agent_config=$(mktemp)
-  "$LODAC" config show --preset cpu --set env.task=walker_walk > "$agent_config"
-  agent_length=$(python3 -c 'import sys,tomllib; a=tomllib.load(open(sys.argv[1], "rb"))["agent"]; print(a["iterations"] * a["actor_critic_steps"])' "$agent_config")
-  rm -f "$agent_config"
+  agent_length=$("$LODAC" config show --preset cpu --set env.task=walker_walk |
+    python3 -c 'import sys,tomllib; a=tomllib.load(sys.stdin.buffer)["agent"]; print(a["iterations"] * a["actor_critic_steps"])')
 else
   wm=$(stage_dir world_model)
   [[ -f "$wm/done.json" ]] || { echo "walker-seeds.sh: $record names no finished world model" >&2; exit 1; }
